@@ -1,0 +1,233 @@
+"""Atomic writes and a self-validating on-disk cache of ``.npz`` entries.
+
+Writes go to a temporary file in the destination folder, are flushed and fsynced, then renamed over the
+destination with ``os.replace`` (atomic on POSIX and Windows within one file system). An interrupted run
+(exception, Ctrl-C, killed process) therefore leaves either the old file or the new one, never half of one;
+at worst a hidden ``.<name>.*.tmp`` file, which is never read.
+
+A cache entry stores its own key (``cache_key`` array inside the ``.npz``). The key hashes the geometry
+(vertex and face bytes) and every parameter that changes the result, including a format version. On load
+an entry is trusted only if it reads back completely (zip CRCs checked), has every required array and
+carries the expected key; otherwise it is rebuilt with a :class:`CacheWarning`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import warnings
+import zipfile
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from ifmatch.errors import CacheError, InputError
+
+__all__ = [
+    "CacheWarning",
+    "KEY_FIELD",
+    "atomic_write",
+    "atomic_save_npz",
+    "geometry_hash",
+    "cache_key",
+    "load_entry",
+    "cached_npz",
+]
+
+KEY_FIELD = "cache_key"
+
+
+class CacheWarning(UserWarning):
+    """A cache entry was stale or unreadable and is being rebuilt."""
+
+
+def atomic_write(path: str | os.PathLike, writer: Callable[[IO[bytes]], Any]) -> Path:
+    """Write a file atomically: ``writer(f)`` fills a temporary binary file that then replaces ``path``.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination; its folder is created if missing.
+    writer : callable taking a binary file object
+        Writes the content. If it raises, the temporary file is removed, ``path`` is untouched and the
+        exception propagates.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            writer(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # make the rename itself durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # some file systems / platforms cannot fsync a directory
+        pass
+    return path
+
+
+def atomic_save_npz(path: str | os.PathLike, **arrays: Any) -> Path:
+    """``numpy.savez`` (uncompressed: float samples barely compress) through :func:`atomic_write`.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination; should end in ``.npz`` (numpy would otherwise not append it here either).
+    **arrays
+        Name -> array-like (strings become 0-d unicode arrays). Object arrays are refused, so every entry
+        loads with ``allow_pickle=False``.
+    """
+    clean = {}
+    for k, a in arrays.items():
+        arr = np.asarray(a)
+        if arr.dtype == object:
+            raise InputError(f"atomic_save_npz: array {k!r} has dtype object, which cannot be loaded safely")
+        clean[k] = arr
+    return atomic_write(path, lambda f: np.savez(f, **clean))
+
+
+def geometry_hash(vertices: np.ndarray, faces: np.ndarray | None) -> str:
+    """sha256 of the vertex bytes (float64, C order) and face bytes (int64), with their shapes."""
+    h = hashlib.sha256()
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    h.update(repr(v.shape).encode())
+    h.update(v.tobytes())
+    if faces is not None:
+        f = np.ascontiguousarray(faces, dtype=np.int64)
+        h.update(repr(f.shape).encode())
+        h.update(f.tobytes())
+    return h.hexdigest()
+
+
+def cache_key(vertices: np.ndarray, faces: np.ndarray | None, params: Mapping[str, Any]) -> str:
+    """The key of a cache entry: geometry hash plus the JSON of ``params`` (sorted keys).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array or None
+    params : mapping of JSON-serialisable values
+        Everything that changes the cached result (sizes, seed, method, format version ...).
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+    try:
+        p = json.dumps(dict(params), sort_keys=True, separators=(",", ":"))
+    except TypeError as exc:
+        raise InputError(f"cache_key: parameters must be JSON-serialisable ({exc})") from None
+    h = hashlib.sha256()
+    h.update(geometry_hash(vertices, faces).encode())
+    h.update(p.encode())
+    return h.hexdigest()
+
+
+def load_entry(path: str | os.PathLike, key: str | None = None, required: Iterable[str] = ()) -> dict:
+    """Read a whole ``.npz`` entry and check it.
+
+    Parameters
+    ----------
+    path : path-like
+    key : str or None
+        Expected ``cache_key``; None skips the key check (the stored key is still returned).
+    required : iterable of str
+        Arrays that must be present.
+
+    Returns
+    -------
+    dict
+        Name -> numpy array (0-d unicode arrays become ``str``), including ``cache_key`` when stored.
+
+    Raises
+    ------
+    CacheError
+        Missing, truncated or corrupt file (bad zip, CRC mismatch, unreadable array), missing arrays or a
+        stale key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CacheError(f"{path}: no cache entry")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}  # reads every member: zip CRCs are verified here
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError) as exc:
+        raise CacheError(f"{path}: unreadable cache entry ({type(exc).__name__}: {exc})") from None
+    for k, a in list(data.items()):
+        if a.ndim == 0 and a.dtype.kind == "U":
+            data[k] = str(a)
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise CacheError(f"{path}: cache entry lacks {missing}")
+    if key is not None:
+        stored = data.get(KEY_FIELD)
+        if stored != key:
+            raise CacheError(f"{path}: stale cache entry (key {str(stored)[:12]}... != {key[:12]}...)")
+    return data
+
+
+def cached_npz(
+    path: str | os.PathLike,
+    key: str,
+    build: Callable[[], Mapping[str, Any]],
+    required: Iterable[str] = (),
+) -> tuple[dict, bool]:
+    """Load the entry at ``path`` if it is valid for ``key``, else build it, save it atomically, return it.
+
+    Parameters
+    ----------
+    path : path-like
+        Entry file (``.npz``).
+    key : str
+        From :func:`cache_key`; stored in the entry as ``cache_key``.
+    build : callable returning a mapping name -> array-like
+        Computes the entry (only called on a miss).
+    required : iterable of str
+        Arrays a valid entry must hold (besides the key).
+
+    Returns
+    -------
+    data : dict
+        As :func:`load_entry` returns it (on a miss, the built arrays as numpy arrays / str, plus the key).
+    hit : bool
+        True when the entry was read from disk.
+    """
+    path = Path(path)
+    required = tuple(required)
+    if path.exists():
+        try:
+            return load_entry(path, key, required), True
+        except CacheError as exc:
+            warnings.warn(f"{exc}; rebuilding", CacheWarning, stacklevel=2)
+    built = dict(build())
+    if KEY_FIELD in built:
+        raise InputError(f"cached_npz: the built entry must not contain {KEY_FIELD!r}")
+    missing = [k for k in required if k not in built]
+    if missing:
+        raise CacheError(f"{path}: the builder did not produce {missing}")
+    atomic_save_npz(path, **built, **{KEY_FIELD: key})
+    out = {k: (v if isinstance(v, str) else np.asarray(v)) for k, v in built.items()}
+    out[KEY_FIELD] = key
+    return out, False

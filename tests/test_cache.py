@@ -1,0 +1,143 @@
+"""cache.py: atomic writes survive interruption; stale, truncated, corrupt or incomplete entries are rebuilt."""
+
+import os
+
+import numpy as np
+import pytest
+
+from ifmatch.cache import (
+    KEY_FIELD,
+    CacheWarning,
+    atomic_save_npz,
+    atomic_write,
+    cache_key,
+    cached_npz,
+    geometry_hash,
+    load_entry,
+)
+from ifmatch.errors import CacheError, InputError
+
+V = np.random.default_rng(0).normal(size=(10, 3))
+F = np.array([[0, 1, 2], [2, 3, 4]])
+
+
+def _listing(d):
+    return sorted(os.listdir(d))
+
+
+def test_atomic_write_roundtrip(tmp_path):
+    p = atomic_write(tmp_path / "sub" / "a.bin", lambda f: f.write(b"hello"))
+    assert p.read_bytes() == b"hello"
+    assert _listing(tmp_path / "sub") == ["a.bin"]
+
+
+def test_interrupted_writer_leaves_nothing(tmp_path):
+    target = tmp_path / "a.npz"
+
+    def bad_writer(f):
+        f.write(b"partial data" * 1000)
+        raise RuntimeError("simulated crash")
+
+    with pytest.raises(RuntimeError, match="simulated"):
+        atomic_write(target, bad_writer)
+    assert _listing(tmp_path) == []  # neither the target nor a temp file
+
+    atomic_save_npz(target, x=np.arange(5))
+    before = target.read_bytes()
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, lambda f: (f.write(b"junk"), (_ for _ in ()).throw(KeyboardInterrupt()))[0])
+    assert target.read_bytes() == before  # old content intact
+    assert _listing(tmp_path) == ["a.npz"]
+
+
+def test_atomic_save_npz_refuses_objects(tmp_path):
+    with pytest.raises(InputError):
+        atomic_save_npz(tmp_path / "o.npz", x=np.array([{"a": 1}], dtype=object))
+    assert _listing(tmp_path) == []
+
+
+def test_keys_depend_on_geometry_and_params():
+    k = cache_key(V, F, {"n": 3, "seed": 0})
+    assert k == cache_key(V.copy(), F.copy(), {"seed": 0, "n": 3})  # order of params irrelevant
+    v2 = V.copy()
+    v2[3, 1] += 1e-12
+    assert cache_key(v2, F, {"n": 3, "seed": 0}) != k
+    assert cache_key(V, F[:, ::-1], {"n": 3, "seed": 0}) != k
+    assert cache_key(V, F, {"n": 3, "seed": 1}) != k
+    assert geometry_hash(V, F) != geometry_hash(V, None)
+    with pytest.raises(InputError):
+        cache_key(V, F, {"bad": object()})
+
+
+def _builder(counter):
+    def build():
+        counter.append(1)
+        return {"a": np.arange(1000, dtype=np.float32), "method": "exact"}
+
+    return build
+
+
+def test_cached_npz_hit_and_miss(tmp_path):
+    p = tmp_path / "e.npz"
+    calls = []
+    key = cache_key(V, F, {"n": 1})
+    d, hit = cached_npz(p, key, _builder(calls), required=("a", "method"))
+    assert not hit and len(calls) == 1 and d["method"] == "exact" and d[KEY_FIELD] == key
+    d2, hit = cached_npz(p, key, _builder(calls), required=("a", "method"))
+    assert hit and len(calls) == 1
+    np.testing.assert_array_equal(d2["a"], d["a"])
+    assert d2["method"] == "exact" and isinstance(d2["method"], str)
+
+
+def test_stale_key_rebuilt(tmp_path):
+    p = tmp_path / "e.npz"
+    calls = []
+    cached_npz(p, "old", _builder(calls))
+    with pytest.warns(CacheWarning, match="stale"):
+        d, hit = cached_npz(p, "new", _builder(calls))
+    assert not hit and len(calls) == 2
+    assert load_entry(p, "new")[KEY_FIELD] == "new"
+
+
+def test_truncated_file_rebuilt(tmp_path):
+    p = tmp_path / "e.npz"
+    calls = []
+    cached_npz(p, "k", _builder(calls))
+    raw = p.read_bytes()
+    for cut in (len(raw) // 2, 40, 0):
+        p.write_bytes(raw[:cut])
+        with pytest.raises(CacheError):
+            load_entry(p, "k")
+        with pytest.warns(CacheWarning, match="unreadable"):
+            d, hit = cached_npz(p, "k", _builder(calls))
+        assert not hit
+        np.testing.assert_array_equal(load_entry(p, "k")["a"], np.arange(1000, dtype=np.float32))
+
+
+def test_flipped_byte_detected(tmp_path):
+    p = tmp_path / "e.npz"
+    cached_npz(p, "k", _builder([]))
+    raw = bytearray(p.read_bytes())
+    i = raw.find(np.arange(1000, dtype=np.float32)[500:502].tobytes())
+    assert i > 0
+    raw[i] ^= 0xFF  # corrupt the array data, not the zip structure: only the CRC can tell
+    p.write_bytes(bytes(raw))
+    with pytest.raises(CacheError):
+        load_entry(p, "k")
+
+
+def test_missing_array_rebuilt(tmp_path):
+    p = tmp_path / "e.npz"
+    atomic_save_npz(p, a=np.arange(3), **{KEY_FIELD: "k"})
+    with pytest.raises(CacheError, match="lacks"):
+        load_entry(p, "k", required=("a", "method"))
+    calls = []
+    with pytest.warns(CacheWarning):
+        d, hit = cached_npz(p, "k", _builder(calls), required=("a", "method"))
+    assert not hit and calls and load_entry(p, "k", required=("a", "method"))["method"] == "exact"
+
+
+def test_builder_must_produce_required(tmp_path):
+    with pytest.raises(CacheError):
+        cached_npz(tmp_path / "e.npz", "k", lambda: {"a": 1}, required=("b",))
+    assert _listing(tmp_path) == []
