@@ -204,12 +204,14 @@ def validate_geometry(
 
 def _topology_flags(faces: np.ndarray) -> dict:
     """Watertight = every undirected edge used by exactly two faces; consistent = they run opposite ways."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    und = np.sort(e, axis=1)
-    _, inv, counts = np.unique(und, axis=0, return_inverse=True, return_counts=True)
+    a = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    b = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    n = int(faces.max()) + 1
+    # Edges as int64 keys (fast on large meshes): undirected min*n+max, directed a*n+b.
+    _, counts = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_counts=True)
     watertight = bool(np.all(counts == 2))
     # A directed edge appearing twice means two neighbours traverse it the same way: inconsistent winding.
-    _, dcounts = np.unique(e, axis=0, return_counts=True)
+    _, dcounts = np.unique(a * n + b, return_counts=True)
     consistent = bool(np.all(dcounts == 1))
     return {"watertight": watertight, "winding_consistent": consistent}
 
@@ -217,11 +219,19 @@ def _topology_flags(faces: np.ndarray) -> dict:
 # ----------------------------------------------------------------------------------------------------------
 # Loading
 # ----------------------------------------------------------------------------------------------------------
-def _parse_text_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
     """Whitespace (or comma) separated text: skip header lines, keep every numeric column of data rows.
 
     Returns (rows, ncols): rows is (N, C) float64 with C = min columns over data rows.
     """
+    try:  # fast path: a plain numeric table
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loadtxt warns on an empty file
+            data = np.loadtxt(path, dtype=np.float64, comments=("#", "//"), ndmin=2)
+        if data.size and data.shape[1] >= 3:
+            return data, int(data.shape[1])
+    except ValueError:
+        pass
     rows: list[list[float]] = []
     started = False
     with open(path, encoding="utf-8", errors="replace") as fh:
@@ -245,7 +255,7 @@ def _parse_text_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not rows:
         raise InputError(f"{path}: empty geometry (no line with 3 numeric columns)")
     ncols = min(len(r) for r in rows)
-    return np.array([r[:ncols] for r in rows], dtype=np.float64), np.asarray(ncols)
+    return np.array([r[:ncols] for r in rows], dtype=np.float64), ncols
 
 
 def _load_trimesh(path: Path):
@@ -319,7 +329,7 @@ def load_shape(path: str | os.PathLike, *, allow_cloud: bool = True) -> Shape:
     if suffix in (".xyz", ".pts"):
         data, ncols = _parse_text_points(p)
         vertices = data[:, :3]
-        if suffix == ".xyz" and int(ncols) == 6:
+        if suffix == ".xyz" and ncols == 6:
             normals = data[:, 3:6]
     elif suffix == ".npy":
         try:
