@@ -1,0 +1,1099 @@
+"""The benchmark variants of the paper: corrupted copies of clean test meshes, with ground truth.
+
+Each variant is a function ``f(vertices, faces, rng, **amounts) -> Variant``. The output carries, for every
+output point or vertex, the index of the clean-mesh vertex it came from (``gt``; the nearest corner of the
+triangle it was sampled on or projected to), and ``-1`` for clutter and outlier points, which have no
+counterpart on the surface.
+
+Units
+-----
+Every length amount is expressed in the shape's **unit radius** ``r = 1.03 * max_i |v_i - c|`` with ``c`` the
+bounding-box centre: the paper's normalisation to the unit sphere (``io.Normalisation``). A noise
+``sigma=0.01`` is therefore 0.01 in the normalised frame whatever the shape's own units (about 9 mm on a
+1.8 m human). The output stays in the shape's own units.
+
+Variants and their defaults (main text §4, supplementary §5)
+------------------------------------------------------------
+=================== ==========================================================================================
+``remeshed``        FAUST-remesh style: isotropic Botsch-Kobbelt remesh to ~5,000 vertices, tangential jitter
+                    for irregular connectivity, re-projected on the surface (mesh).
+``density``         5,000 points sampled with a density that varies 10x along a random direction (cloud).
+``noisy_cloud``     NI-PC style: 5,000 surface points + Gaussian noise sigma 0.01 (cloud; the paper does not
+                    give NI-PC's size or noise, these are our choice).
+``dense_noisy_cloud`` De-PC: 45,000 surface points + Gaussian noise sigma 0.01 (cloud).
+``clutter``         FAUST clutter: 10% of the output points uniform in the (padded) bounding box (cloud).
+``clutter_20``      the same with 20% (the supplementary's "20% of the total points").
+``outliers``        SHREC'19 scenario 2: 10,000 surface points of which 20% displaced by Gaussian noise with
+                    sigma 0.1 (supplementary §5); those 20% have ``gt = -1``.
+``outliers_noise``  scenario 3: as ``outliers`` plus Gaussian noise on the other 80%. The paper's "10%"
+                    noise level has no stated unit; read as a std of 10% of the unit radius it would erase
+                    the surface, so the default is sigma 0.01 and ``noise_sigma`` is a parameter.
+``missing_parts``   scenario 4 (part-to-whole): remove 20% of the surface area beyond a random plane (or in
+                    ``n_regions`` geodesic balls); the mesh is kept (mesh).
+``depth_scan``      single-view virtual depth scan: pinhole camera in front of the shape, first hits only
+                    (self-occlusion), depth noise growing with depth squared, depth quantisation (cloud).
+=================== ==========================================================================================
+
+``make_variants`` writes them for the test split of a humans folder; ``ifmatch data variants`` is its CLI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io as _bytes_io
+import json
+import os
+import re
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from .errors import InputError
+
+# ----------------------------------------------------------------------------------------------------------
+# The result type and shared helpers
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Variant:
+    """One corrupted copy of a clean mesh.
+
+    Attributes
+    ----------
+    points : (N, 3) float64
+        Output vertices (mesh variants) or points (cloud variants), in the clean shape's units.
+    faces : (F, 3) int64 or None
+        Triangles into ``points``; None for point clouds.
+    gt : (N,) int64
+        For each output point, the index of the clean mesh vertex it came from; -1 for clutter/outliers.
+    name : str
+        The variant's registry name.
+    params : dict
+        Every amount used (defaults and overrides) plus what was drawn at random (directions, seeds).
+    keypoints : (K, 3) float64 or None
+        Keypoints passed through unchanged (``depth_scan``).
+    keypoints_visible : (K,) bool or None
+        Whether each keypoint is seen by the scan's camera (``depth_scan``).
+    """
+
+    points: np.ndarray
+    faces: np.ndarray | None
+    gt: np.ndarray
+    name: str
+    params: dict = field(default_factory=dict)
+    keypoints: np.ndarray | None = None
+    keypoints_visible: np.ndarray | None = None
+
+    @property
+    def is_cloud(self) -> bool:
+        """True when the variant is a point cloud (no faces)."""
+        return self.faces is None
+
+
+def _check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
+    V = np.asarray(vertices, dtype=np.float64)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) < 3:
+        raise InputError(f"vertices must be (V, 3) with V >= 3, got shape {V.shape}")
+    if not np.all(np.isfinite(V)):
+        raise InputError("vertices contain non-finite values")
+    if faces is None:
+        raise InputError("this variant needs a triangle mesh (faces is None)")
+    F = np.asarray(faces)
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or not np.issubdtype(F.dtype, np.integer):
+        raise InputError(f"faces must be a non-empty (F, 3) integer array, got shape {F.shape}")
+    F = F.astype(np.int64)
+    if F.min() < 0 or F.max() >= len(V):
+        raise InputError(f"face indices out of range [0, {len(V)})")
+    return V, F
+
+
+def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or isinstance(rng, (int, np.integer)):
+        if rng is None:
+            raise InputError("pass a seed or a numpy Generator (variants are always seeded)")
+        return np.random.default_rng(int(rng))
+    raise InputError(f"rng must be a numpy Generator or an int seed, got {type(rng).__name__}")
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> float:
+    v = float(value)
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise InputError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return v
+
+
+def _fraction(name: str, value: float, lo_open: bool = True) -> float:
+    v = float(value)
+    if not (0.0 < v < 1.0) and not (v == 0.0 and not lo_open):
+        raise InputError(f"{name} must lie in {'(0' if lo_open else '[0'}, 1), got {value!r}")
+    return v
+
+
+def _count(name: str, value: int) -> int:
+    if isinstance(value, bool) or int(value) != value or int(value) < 1:
+        raise InputError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def unit_radius(vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """The paper's normalisation frame (:func:`ifmatch.io.normalise`): bounding-box centre and unit radius.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+
+    Returns
+    -------
+    centre : (3,) float64
+        Bounding-box centre.
+    radius : float
+        ``1.03 * max |v - centre|`` (the normalisation scale); every variant amount is measured in it.
+    """
+    from .io import normalise
+
+    _, t = normalise(np.asarray(vertices, dtype=np.float64))
+    return t.centre, t.scale
+
+
+def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+
+
+def _vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Barycentric vertex areas (a third of each incident face), (V,)."""
+    a = np.zeros(len(V))
+    np.add.at(a, F.ravel(), np.repeat(_face_areas(V, F) / 3.0, 3))
+    return a
+
+
+def nearest_corner(vertices: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """For points lying on given triangles, the index of the nearest of the triangle's three corners.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    face_ids : (N,) int
+        Triangle of each point.
+    points : (N, 3) float
+        Points on (or projected to) those triangles.
+
+    Returns
+    -------
+    (N,) int64
+        Vertex index, the ground-truth correspondence of each point.
+    """
+    corners = faces[face_ids]  # (N, 3)
+    d = np.linalg.norm(vertices[corners] - points[:, None, :], axis=2)
+    return corners[np.arange(len(points)), d.argmin(axis=1)].astype(np.int64)
+
+
+def sample_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    n: int,
+    rng: np.random.Generator,
+    face_weights: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample points on a triangle mesh, uniformly by area (or by area times ``face_weights``).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    n : int
+        Number of samples.
+    rng : numpy Generator
+    face_weights : (F,) float, optional
+        Extra non-negative weight per face (density variation).
+
+    Returns
+    -------
+    points : (n, 3) float64
+    face_ids : (n,) int64
+    """
+    p = _face_areas(vertices, faces)
+    if face_weights is not None:
+        p = p * face_weights
+    if p.sum() <= 0:
+        raise InputError("mesh has zero total area")
+    face_ids = rng.choice(len(faces), size=n, p=p / p.sum())
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1.0  # reflect into the triangle: uniform barycentrics
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    a, b, c = (vertices[faces[face_ids, k]] for k in range(3))
+    pts = a + u[:, None] * (b - a) + v[:, None] * (c - a)
+    return pts, face_ids.astype(np.int64)
+
+
+def project_to_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points on a mesh and the nearest clean vertex of each (ground truth by projection).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    points : (N, 3) float
+
+    Returns
+    -------
+    closest : (N, 3) float64
+        Closest surface points.
+    gt : (N,) int64
+        Nearest corner of the triangle each point projects to.
+    """
+    import igl
+
+    _, fid, closest = igl.point_mesh_squared_distance(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(vertices, dtype=np.float64),
+        np.ascontiguousarray(faces, dtype=np.int64),
+    )
+    return closest, nearest_corner(vertices, faces, fid.astype(np.int64), closest)
+
+
+def _random_unit(rng: np.random.Generator) -> np.ndarray:
+    d = rng.normal(size=3)
+    return d / np.linalg.norm(d)
+
+
+def _surface_cloud(V, F, rng, n_points, sigma, r) -> tuple[np.ndarray, np.ndarray]:
+    pts, fid = sample_surface(V, F, n_points, rng)
+    gt = nearest_corner(V, F, fid, pts)
+    if sigma > 0:
+        pts = pts + rng.normal(scale=sigma * r, size=pts.shape)
+    return pts, gt
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The variants
+# ----------------------------------------------------------------------------------------------------------
+
+
+def remeshed(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    target_vertices: int = 5000,
+    method: str = "isotropic",
+    jitter: float = 0.3,
+    iterations: int = 10,
+) -> Variant:
+    """A different, irregular triangulation of the same surface (FAUST-remesh style).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    target_vertices : int
+        Approximate vertex count of the output (FAUST remeshed: ~5,000).
+    method : {"isotropic", "decimate"}
+        ``isotropic``: Botsch-Kobbelt remeshing (gpytoolbox) at the edge length giving ``target_vertices``;
+        ``decimate``: quadric decimation (fast-simplification), which keeps a subset of the clean vertices.
+    jitter : float
+        Tangential jitter of each vertex, as a fraction of the mean output edge length, before re-projection
+        onto the clean surface: breaks the remesher's regularity (0 turns it off).
+    iterations : int
+        Remeshing iterations.
+
+    Returns
+    -------
+    Variant
+        Mesh; ``gt`` = nearest corner of the clean triangle each output vertex projects to.
+    """
+    V, F = _check_mesh(vertices, faces)
+    target_vertices = _count("target_vertices", target_vertices)
+    jitter = _positive("jitter", jitter, allow_zero=True)
+    if method == "isotropic":
+        import gpytoolbox
+
+        area = float(_face_areas(V, F).sum())
+        # A regular triangulation with edge h has about A / (sqrt(3)/2 h^2) vertices.
+        h = float(np.sqrt(2.0 * area / (np.sqrt(3.0) * target_vertices)))
+        U, G = gpytoolbox.remesh_botsch(V, F.astype(np.int32), int(iterations), h, True)
+        U, G = np.asarray(U, dtype=np.float64), np.asarray(G, dtype=np.int64)
+    elif method == "decimate":
+        import fast_simplification
+
+        reduction = 1.0 - min(target_vertices / len(V), 1.0)
+        U, G = fast_simplification.simplify(V.astype(np.float32), F.astype(np.int32), target_reduction=reduction)
+        U, G = np.asarray(U, dtype=np.float64), np.asarray(G, dtype=np.int64)
+    else:
+        raise InputError(f"method must be 'isotropic' or 'decimate', got {method!r}")
+    if len(G) == 0:
+        raise InputError("remeshing produced an empty mesh; raise target_vertices")
+    used = np.unique(G)
+    remap = -np.ones(len(U), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    U, G = U[used], remap[G]
+    if jitter > 0:
+        edges = np.concatenate([G[:, [0, 1]], G[:, [1, 2]], G[:, [2, 0]]])
+        mean_edge = float(np.linalg.norm(U[edges[:, 0]] - U[edges[:, 1]], axis=1).mean())
+        U = U + rng.normal(scale=jitter * mean_edge / np.sqrt(3.0), size=U.shape)
+    U, gt = project_to_mesh(V, F, U)  # back onto the clean surface: only the tangential part stays
+    return Variant(
+        U, G, gt, "remeshed",
+        {"target_vertices": target_vertices, "method": method, "jitter": jitter, "iterations": int(iterations)},
+    )
+
+
+def density(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    n_points: int = 5000,
+    ratio: float = 10.0,
+    direction: Sequence[float] | None = None,
+) -> Variant:
+    """Non-uniform surface sampling: density grows exponentially along a direction.
+
+    The density at a surface point is proportional to ``ratio ** t`` where ``t`` in [0, 1] is the point's
+    normalised position along ``direction`` over the shape; the densest end is ``ratio`` times the sparsest.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    n_points : int
+        Number of output points.
+    ratio : float
+        Densest-to-sparsest density ratio (>= 1).
+    direction : (3,) float, optional
+        Direction of increasing density; random when None (recorded in ``params``).
+
+    Returns
+    -------
+    Variant
+        Point cloud; ``gt`` = nearest corner of the sampled triangle.
+    """
+    V, F = _check_mesh(vertices, faces)
+    n_points = _count("n_points", n_points)
+    ratio = float(ratio)
+    if not np.isfinite(ratio) or ratio < 1.0:
+        raise InputError(f"ratio must be >= 1, got {ratio!r}")
+    d = _random_unit(rng) if direction is None else np.asarray(direction, dtype=np.float64)
+    if d.shape != (3,) or np.linalg.norm(d) == 0:
+        raise InputError("direction must be a non-zero 3-vector")
+    d = d / np.linalg.norm(d)
+    s = V @ d
+    lo, span = s.min(), max(s.max() - s.min(), 1e-12)
+    # Rejection sampling from an area-uniform proposal keeps the density continuous inside each triangle.
+    pts_all, fid_all = [], []
+    got = 0
+    while got < n_points:
+        m = max(2 * (n_points - got) * int(np.ceil(ratio)), 1024)
+        p, fid = sample_surface(V, F, m, rng)
+        t = (p @ d - lo) / span
+        keep = rng.random(m) < ratio ** (np.clip(t, 0, 1) - 1.0)
+        pts_all.append(p[keep])
+        fid_all.append(fid[keep])
+        got += int(keep.sum())
+    pts = np.concatenate(pts_all)[:n_points]
+    fid = np.concatenate(fid_all)[:n_points]
+    return Variant(
+        pts, None, nearest_corner(V, F, fid, pts), "density",
+        {"n_points": n_points, "ratio": ratio, "direction": d.tolist()},
+    )
+
+
+def noisy_cloud(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    n_points: int = 5000,
+    sigma: float = 0.01,
+) -> Variant:
+    """Points sampled uniformly on the surface plus isotropic Gaussian noise (NI-PC style).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    n_points : int
+        Number of points.
+    sigma : float
+        Noise standard deviation per coordinate, in unit radii.
+
+    Returns
+    -------
+    Variant
+        Point cloud; ``gt`` = nearest corner of the triangle each point was sampled on (before noise).
+    """
+    V, F = _check_mesh(vertices, faces)
+    n_points = _count("n_points", n_points)
+    sigma = _positive("sigma", sigma, allow_zero=True)
+    _, r = unit_radius(V)
+    pts, gt = _surface_cloud(V, F, rng, n_points, sigma, r)
+    return Variant(pts, None, gt, "noisy_cloud", {"n_points": n_points, "sigma": sigma})
+
+
+def dense_noisy_cloud(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    n_points: int = 45000,
+    sigma: float = 0.01,
+) -> Variant:
+    """The paper's De-PC: 45,000 surface points with Gaussian noise (see :func:`noisy_cloud`)."""
+    v = noisy_cloud(vertices, faces, rng, n_points=n_points, sigma=sigma)
+    v.name = "dense_noisy_cloud"
+    return v
+
+
+def clutter(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    fraction: float = 0.1,
+    n_points: int = 5000,
+    sigma: float = 0.0,
+    padding: float = 0.1,
+) -> Variant:
+    """Surface points plus clutter: random points uniform in the padded bounding box.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    fraction : float
+        Fraction of the **output** points that are clutter (paper: 10%; supplementary sweep 15-30%).
+        ``round(fraction * n_points)`` clutter points, the rest on the surface.
+    n_points : int
+        Total number of output points.
+    sigma : float
+        Gaussian noise on the surface points, in unit radii (0: clean samples).
+    padding : float
+        The box is the shape's bounding box grown by this much on every side, in unit radii.
+
+    Returns
+    -------
+    Variant
+        Point cloud, surface points first then clutter; ``gt = -1`` exactly on the clutter points.
+    """
+    V, F = _check_mesh(vertices, faces)
+    fraction = _fraction("fraction", fraction)
+    n_points = _count("n_points", n_points)
+    sigma = _positive("sigma", sigma, allow_zero=True)
+    padding = _positive("padding", padding, allow_zero=True)
+    _, r = unit_radius(V)
+    n_clutter = int(round(fraction * n_points))
+    pts, gt = _surface_cloud(V, F, rng, n_points - n_clutter, sigma, r)
+    lo, hi = V.min(axis=0) - padding * r, V.max(axis=0) + padding * r
+    junk = lo + rng.random((n_clutter, 3)) * (hi - lo)
+    return Variant(
+        np.concatenate([pts, junk]), None, np.concatenate([gt, -np.ones(n_clutter, dtype=np.int64)]), "clutter",
+        {"fraction": fraction, "n_points": n_points, "sigma": sigma, "padding": padding, "n_clutter": n_clutter},
+    )
+
+
+def clutter_20(vertices: np.ndarray, faces: np.ndarray, rng: np.random.Generator, **amounts: Any) -> Variant:
+    """:func:`clutter` with 20% clutter by default (the supplementary's main setting)."""
+    amounts.setdefault("fraction", 0.2)
+    v = clutter(vertices, faces, rng, **amounts)
+    v.name = "clutter_20"
+    return v
+
+
+def outliers(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    n_points: int = 10000,
+    fraction: float = 0.2,
+    outlier_sigma: float = 0.1,
+    min_offset: float = 0.0,
+    noise_sigma: float = 0.0,
+) -> Variant:
+    """Surface samples of which a fraction are turned into outliers by a strong Gaussian displacement.
+
+    SHREC'19 scenario 2: subsample to 10,000 points and make 20% outliers; supplementary §5: "a stronger
+    Gaussian noise with standard deviation sigma = 0.1 to 20% of the points".
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    n_points : int
+        Total number of points.
+    fraction : float
+        Fraction of the points made outliers (``round(fraction * n_points)`` of them, chosen at random).
+    outlier_sigma : float
+        Std of the outliers' displacement per coordinate, in unit radii.
+    min_offset : float
+        Redraw an outlier's displacement until its length is at least this (unit radii); 0 keeps plain
+        Gaussian displacements, some of which stay close to the surface.
+    noise_sigma : float
+        Gaussian noise on the remaining (inlier) points, in unit radii.
+
+    Returns
+    -------
+    Variant
+        Point cloud; ``gt = -1`` exactly on the outliers.
+    """
+    V, F = _check_mesh(vertices, faces)
+    n_points = _count("n_points", n_points)
+    fraction = _fraction("fraction", fraction)
+    outlier_sigma = _positive("outlier_sigma", outlier_sigma)
+    min_offset = _positive("min_offset", min_offset, allow_zero=True)
+    noise_sigma = _positive("noise_sigma", noise_sigma, allow_zero=True)
+    if min_offset > 4.0 * outlier_sigma:
+        raise InputError("min_offset must be at most 4 * outlier_sigma (else redrawing never ends)")
+    _, r = unit_radius(V)
+    pts, gt = _surface_cloud(V, F, rng, n_points, 0.0, r)
+    n_out = int(round(fraction * n_points))
+    idx = rng.permutation(n_points)
+    out, inl = idx[:n_out], idx[n_out:]
+    offset = rng.normal(scale=outlier_sigma, size=(n_out, 3))
+    short = np.linalg.norm(offset, axis=1) < min_offset
+    while short.any():
+        offset[short] = rng.normal(scale=outlier_sigma, size=(int(short.sum()), 3))
+        short = np.linalg.norm(offset, axis=1) < min_offset
+    pts[out] += offset * r
+    if noise_sigma > 0:
+        pts[inl] += rng.normal(scale=noise_sigma * r, size=(len(inl), 3))
+    gt[out] = -1
+    return Variant(
+        pts, None, gt, "outliers",
+        {"n_points": n_points, "fraction": fraction, "outlier_sigma": outlier_sigma, "min_offset": min_offset,
+         "noise_sigma": noise_sigma, "n_outliers": n_out},
+    )
+
+
+def outliers_noise(
+    vertices: np.ndarray, faces: np.ndarray, rng: np.random.Generator, *, noise_sigma: float = 0.01, **amounts: Any
+) -> Variant:
+    """SHREC'19 scenario 3: :func:`outliers` plus Gaussian noise ``noise_sigma`` (unit radii) on the inliers."""
+    v = outliers(vertices, faces, rng, noise_sigma=noise_sigma, **amounts)
+    v.name = "outliers_noise"
+    return v
+
+
+def missing_parts(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    fraction: float = 0.2,
+    method: str = "plane",
+    n_regions: int = 1,
+    direction: Sequence[float] | None = None,
+) -> Variant:
+    """Part-to-whole partiality: remove connected regions of the surface, keep the remaining mesh.
+
+    Faces are removed in order of a score (distance beyond a plane, or geodesic distance from a centre)
+    until their area reaches ``fraction`` of the total, so the removed area matches ``fraction`` up to one
+    face.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    fraction : float
+        Fraction of the surface area to remove (paper: not stated; default 0.2).
+    method : {"plane", "ball"}
+        ``plane``: everything beyond a plane with normal ``direction`` (random when None), the offset chosen
+        to remove ``fraction``; ``ball``: ``n_regions`` geodesic balls (edge-graph Dijkstra, a face's
+        distance = mean of its corners') around random vertices, each removing ``fraction / n_regions``.
+    n_regions : int
+        Number of balls (``ball`` only).
+    direction : (3,) float, optional
+        Plane normal pointing into the removed side (``plane`` only).
+
+    Returns
+    -------
+    Variant
+        Mesh of the kept faces (unreferenced vertices dropped); ``gt`` = original index of each kept vertex;
+        ``params["removed_area_fraction"]`` the area actually removed.
+    """
+    V, F = _check_mesh(vertices, faces)
+    fraction = _fraction("fraction", fraction)
+    n_regions = _count("n_regions", n_regions)
+    farea = _face_areas(V, F)
+    total = farea.sum()
+    removed = np.zeros(len(F), dtype=bool)
+    params: dict[str, Any] = {"fraction": fraction, "method": method}
+
+    def _remove_first(score: np.ndarray, amount: float) -> None:
+        order = np.argsort(score, kind="stable")
+        order = order[~removed[order] & np.isfinite(score[order])]
+        k = int(np.searchsorted(np.cumsum(farea[order]), amount))
+        removed[order[: k + 1]] = True
+
+    if method == "plane":
+        d = _random_unit(rng) if direction is None else np.asarray(direction, dtype=np.float64)
+        if d.shape != (3,) or np.linalg.norm(d) == 0:
+            raise InputError("direction must be a non-zero 3-vector")
+        d = d / np.linalg.norm(d)
+        _remove_first(-(V[F].mean(axis=1) @ d), fraction * total)  # the far side first
+        params["direction"] = d.tolist()
+    elif method == "ball":
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+        graph = coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(V), len(V))).tocsr()
+        centres = []
+        for _ in range(n_regions):
+            c = int(rng.choice(np.unique(F[~removed])))
+            dist = dijkstra(graph, directed=False, indices=c)
+            _remove_first(dist[F].mean(axis=1), fraction * total / n_regions)
+            centres.append(c)
+        params.update(n_regions=n_regions, centres=centres)
+    else:
+        raise InputError(f"method must be 'plane' or 'ball', got {method!r}")
+    keep_faces = F[~removed]
+    if len(keep_faces) == 0:
+        raise InputError("missing_parts removed the whole mesh; lower fraction")
+    kept = np.unique(keep_faces)
+    remap = -np.ones(len(V), dtype=np.int64)
+    remap[kept] = np.arange(len(kept))
+    params["removed_area_fraction"] = float(farea[removed].sum() / total)
+    return Variant(V[kept].copy(), remap[keep_faces], kept.astype(np.int64), "missing_parts", params)
+
+
+def camera_frame(
+    vertices: np.ndarray, *, distance: float = 3.0, azimuth_deg: float = 0.0, elevation_deg: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A camera looking at the shape's bounding-box centre, Y up; azimuth 0 = in front (+Z, canonical frame).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    distance : float
+        Camera-to-centre distance in unit radii.
+    azimuth_deg, elevation_deg : float
+        Rotation of the viewpoint about +Y (towards +X) and above the horizontal plane.
+
+    Returns
+    -------
+    eye, forward, right, up : (3,) float64 each
+        Camera centre and its orthonormal frame (``forward`` points at the shape).
+    """
+    centre, r = unit_radius(vertices)
+    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
+    towards_cam = np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])
+    eye = centre + _positive("distance", distance) * r * towards_cam
+    forward = -towards_cam
+    right = np.cross(forward, [0.0, 1.0, 0.0])
+    if np.linalg.norm(right) < 1e-8:
+        raise InputError("elevation of +-90 degrees leaves the camera's up direction undefined")
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    return eye, forward, right, up
+
+
+def depth_scan(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    distance: float = 3.0,
+    azimuth_deg: float = 0.0,
+    elevation_deg: float = 0.0,
+    image_size: Sequence[int] = (320, 240),
+    fov_y_deg: float = 43.0,
+    noise_base: float = 0.001,
+    noise_quadratic: float = 0.001,
+    quantisation: float = 0.0015,
+    max_incidence_deg: float = 85.0,
+    keypoints: np.ndarray | None = None,
+    keypoint_tolerance: float = 0.1,
+) -> Variant:
+    """A single-view virtual depth scan with a pinhole camera (Kinect-like).
+
+    One ray per pixel; only the first hit along each ray is kept (embree through trimesh), so the far side
+    and anything behind a nearer part is missing (self-occlusion). Depth ``z`` (along the optical axis, in
+    unit radii) gets noise ``N(0, noise_base + noise_quadratic * z**2)`` and is quantised in disparity
+    ``1/z`` with step ``quantisation`` (a depth step of about ``quantisation * z**2``), then the point is
+    put back on its pixel's ray.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    rng : numpy Generator
+    distance, azimuth_deg, elevation_deg : float
+        The viewpoint, see :func:`camera_frame` (distance in unit radii).
+    image_size : (width, height) int
+        Sensor resolution (one ray per pixel).
+    fov_y_deg : float
+        Vertical field of view (Kinect v1: 43 degrees).
+    noise_base, noise_quadratic : float
+        Depth noise std ``noise_base + noise_quadratic * z**2``, unit radii (0 and 0: no noise).
+    quantisation : float
+        Disparity step, in inverse unit radii: the depth step at ``z = 1`` unit radius, growing as ``z**2``
+        (0: none).
+    max_incidence_deg : float
+        Drop grazing hits whose ray meets the surface further than this from the normal.
+    keypoints : (K, 3) float, optional
+        Passed through unchanged; ``keypoints_visible`` says which the camera sees: inside the image and
+        at most ``keypoint_tolerance`` (unit radii) behind the first surface hit along their pixel ray
+        (joints lie a little under the skin).
+    keypoint_tolerance : float
+
+    Returns
+    -------
+    Variant
+        Point cloud; ``gt`` = nearest corner of the hit triangle; ``params["pixels"]`` holds no image, only
+        the sizes, and ``params["eye"]`` the camera centre.
+    """
+    import trimesh
+
+    V, F = _check_mesh(vertices, faces)
+    W, H = (_count("image_size", s) for s in image_size)
+    fov = float(fov_y_deg)
+    if not 0 < fov < 180:
+        raise InputError(f"fov_y_deg must lie in (0, 180), got {fov_y_deg!r}")
+    for n_, v_ in (("noise_base", noise_base), ("noise_quadratic", noise_quadratic), ("quantisation", quantisation)):
+        _positive(n_, v_, allow_zero=True)
+    _, r = unit_radius(V)
+    eye, fwd, right, up = camera_frame(V, distance=distance, azimuth_deg=azimuth_deg, elevation_deg=elevation_deg)
+    tan = np.tan(np.radians(fov) / 2.0)
+    xs = (2.0 * (np.arange(W) + 0.5) / W - 1.0) * tan * W / H
+    ys = (1.0 - 2.0 * (np.arange(H) + 0.5) / H) * tan
+    gx, gy = np.meshgrid(xs, ys)
+    dirs = fwd + gx.reshape(-1, 1) * right + gy.reshape(-1, 1) * up
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+
+    mesh = trimesh.Trimesh(V, F, process=False)
+    loc, ray_idx, tri = mesh.ray.intersects_location(
+        np.broadcast_to(eye, dirs.shape), dirs, multiple_hits=False
+    )
+    if len(loc) == 0:
+        raise InputError("the depth scan saw nothing: the shape is outside the camera's view")
+    ray_dirs = dirs[ray_idx]
+    normals = mesh.face_normals[tri]
+    cos_inc = np.abs(np.einsum("ij,ij->i", normals, ray_dirs))
+    ok = cos_inc >= np.cos(np.radians(max_incidence_deg))
+    loc, ray_idx, tri, ray_dirs = loc[ok], ray_idx[ok], tri[ok], ray_dirs[ok]
+    if len(loc) == 0:
+        raise InputError("the depth scan kept no hit (all grazing); raise max_incidence_deg")
+    gt = nearest_corner(V, F, tri.astype(np.int64), loc)
+
+    cos_axis = ray_dirs @ fwd  # depth along the optical axis = ray length * cos
+    z = ((loc - eye) @ fwd) / r
+    z = z + rng.normal(size=len(z)) * (noise_base + noise_quadratic * z**2)
+    if quantisation > 0:
+        # Disparity (inverse depth) is what a structured-light / stereo sensor quantises uniformly; the depth
+        # step is then quantisation * z**2.
+        z = 1.0 / (np.round((1.0 / z) / quantisation) * quantisation)
+    pts = eye + ray_dirs * (z * r / cos_axis)[:, None]
+
+    kp = kv = None
+    if keypoints is not None:
+        kp = np.asarray(keypoints, dtype=np.float64)
+        if kp.ndim != 2 or kp.shape[1] != 3:
+            raise InputError(f"keypoints must be (K, 3), got shape {kp.shape}")
+        rel = kp - eye
+        depth = rel @ fwd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            px, py = (rel @ right) / depth, (rel @ up) / depth
+        inside = (depth > 0) & (np.abs(px) <= tan * W / H) & (np.abs(py) <= tan)
+        kv = np.zeros(len(kp), dtype=bool)
+        if inside.any():
+            kd = rel[inside] / np.linalg.norm(rel[inside], axis=1, keepdims=True)
+            hloc, hidx, _ = mesh.ray.intersects_location(
+                np.broadcast_to(eye, kd.shape), kd, multiple_hits=False
+            )
+            first = np.full(len(kd), np.inf)
+            first[hidx] = np.linalg.norm(hloc - eye, axis=1)
+            kv[np.flatnonzero(inside)] = np.linalg.norm(rel[inside], axis=1) <= first + keypoint_tolerance * r
+    params = {
+        "distance": float(distance), "azimuth_deg": float(azimuth_deg), "elevation_deg": float(elevation_deg),
+        "image_size": [W, H], "fov_y_deg": fov, "noise_base": float(noise_base),
+        "noise_quadratic": float(noise_quadratic), "quantisation": float(quantisation),
+        "max_incidence_deg": float(max_incidence_deg), "keypoint_tolerance": float(keypoint_tolerance),
+        "eye": eye.tolist(),
+    }
+    return Variant(pts, None, gt, "depth_scan", params, keypoints=kp, keypoints_visible=kv)
+
+
+VARIANTS: dict[str, Callable[..., Variant]] = {
+    "remeshed": remeshed,
+    "density": density,
+    "noisy_cloud": noisy_cloud,
+    "dense_noisy_cloud": dense_noisy_cloud,
+    "clutter": clutter,
+    "clutter_20": clutter_20,
+    "outliers": outliers,
+    "outliers_noise": outliers_noise,
+    "missing_parts": missing_parts,
+    "depth_scan": depth_scan,
+}
+
+
+def variant_rng(seed: int, variant: str, shape: str = "") -> np.random.Generator:
+    """The generator of one (variant, shape): independent of which other variants or shapes are made."""
+    return np.random.default_rng([int(seed), zlib.crc32(variant.encode()), zlib.crc32(shape.encode())])
+
+
+def make_variant(name: str, vertices: np.ndarray, faces: np.ndarray, seed: int, shape: str = "", **params: Any) -> Variant:
+    """Make one variant by registry name, seeded by ``(seed, name, shape)``.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`VARIANTS`.
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    seed : int
+    shape : str
+        The shape's name (part of the seed so each shape gets its own draw).
+    **params
+        Amounts overriding the variant's defaults; an unknown name is an :class:`InputError`.
+
+    Returns
+    -------
+    Variant
+    """
+    if name not in VARIANTS:
+        raise InputError(f"unknown variant {name!r}; known: {', '.join(VARIANTS)}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise InputError(f"seed must be an integer, got {seed!r}")
+    try:
+        return VARIANTS[name](vertices, faces, variant_rng(seed, name, shape), **params)
+    except TypeError as exc:
+        if "unexpected keyword" in str(exc):
+            raise InputError(f"variant {name!r}: {exc}") from None
+        raise
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Writing a benchmark
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    from .io import atomic_write_bytes
+
+    buf = _bytes_io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _save_geometry(path: Path, points: np.ndarray, faces: np.ndarray | None) -> None:
+    from . import io as ifio
+
+    if faces is None:
+        ifio.save_cloud(path, points)
+    else:
+        ifio.save_mesh(path, points, faces)
+
+
+def _load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    from . import io as ifio
+
+    s = ifio.load_shape(path)
+    if s.faces is None:
+        raise InputError(f"{path}: variants need a triangle mesh, this file holds a point cloud")
+    return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+
+
+def _resolve_inputs(source: str | os.PathLike | Iterable, split: str) -> tuple[list[tuple[str, Path]], dict]:
+    """(name, path) of each clean mesh, and the keypoints found beside them (name -> (K, 3))."""
+    keypoints: dict[str, np.ndarray] = {}
+    if isinstance(source, (str, os.PathLike)):
+        root = Path(source)
+        if not root.is_dir():
+            raise InputError(f"{root}: not a folder (pass a humans/benchmark folder or a list of meshes)")
+        split_file = root / "split.json"
+        if split_file.exists():
+            try:
+                names = json.loads(split_file.read_text())[split]
+            except (KeyError, json.JSONDecodeError) as exc:
+                raise InputError(f"{split_file}: no readable {split!r} list ({exc})") from None
+            items = [(n, root / "meshes" / f"{n}.ply") for n in names]
+        else:
+            folder = root / "meshes" if (root / "meshes").is_dir() else root
+            items = [(p.stem, p) for p in sorted(folder.iterdir()) if p.suffix.lower() in (".ply", ".obj", ".off")]
+        kp_file = root / "keypoints.npz"
+        if kp_file.exists():
+            with np.load(kp_file) as z:
+                keypoints = {k: np.asarray(z[k], dtype=np.float64) for k in z.files}
+    else:
+        items = [(Path(p).stem, Path(p)) for p in source]
+    if not items:
+        raise InputError(f"no meshes found in {source}")
+    for n, p in items:
+        if not p.exists():
+            raise InputError(f"{p}: mesh listed for {n!r} does not exist")
+    if len({n for n, _ in items}) != len(items):
+        raise InputError("two input meshes share a name; variants are written by name")
+    return items, keypoints
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def make_variants(
+    source: str | os.PathLike | Iterable[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    seed: int,
+    variants: Sequence[str] | None = None,
+    split: str = "test",
+    **overrides: dict[str, Any],
+) -> list[dict]:
+    """Write every requested variant of every clean test mesh, with ground truth and an index.
+
+    Parameters
+    ----------
+    source : folder or list of mesh paths
+        A humans/benchmark folder (its ``split.json`` ``split`` list of ``meshes/<name>.ply``; without
+        ``split.json`` every mesh in ``meshes/`` or the folder itself), or explicit mesh files.
+        ``keypoints.npz`` beside them (name -> (K, 3)) is carried through ``depth_scan``.
+    out_dir : folder
+        Receives ``<variant>/<shape>.ply`` (mesh, or cloud without faces), ``<variant>/<shape>.gt.npy``
+        ((N,) int64, -1 = clutter/outlier), for ``depth_scan`` with keypoints ``<shape>.keypoints.npz``
+        (``keypoints`` (K, 3), ``visible`` (K,)), and ``variants.json``.
+    seed : int
+        Same seed, same files. Each (variant, shape) has its own stream (:func:`variant_rng`).
+    variants : list of str, optional
+        Registry names; all of :data:`VARIANTS` when None.
+    split : str
+        Which list of ``split.json`` to read.
+    **overrides : dict
+        ``variant_name={"amount": value}``, e.g. ``clutter={"fraction": 0.2}``.
+
+    Returns
+    -------
+    list of dict
+        The index entries (also in ``variants.json``): variant, shape, file, gt, kind, n, params, seed.
+    """
+    names = list(VARIANTS) if variants is None else list(variants)
+    for n in list(names) + list(overrides):
+        if n not in VARIANTS:
+            raise InputError(f"unknown variant {n!r}; known: {', '.join(VARIANTS)}")
+    from .io import atomic_write_bytes
+
+    items, keypoints = _resolve_inputs(source, split)
+    out = Path(out_dir)
+    entries = []
+    for shape, path in items:
+        V, F = _load_mesh(path)
+        for vname in names:
+            params = dict(overrides.get(vname, {}))
+            if vname == "depth_scan" and shape in keypoints and "keypoints" not in params:
+                params["keypoints"] = keypoints[shape]
+            var = make_variant(vname, V, F, seed, shape=shape, **params)
+            rel = Path(vname) / f"{shape}.ply"
+            _save_geometry(out / rel, var.points, var.faces)
+            gt_rel = Path(vname) / f"{shape}.gt.npy"
+            _save_npy(out / gt_rel, var.gt.astype(np.int64))
+            entry = {
+                "variant": vname, "shape": shape, "source": str(path), "file": rel.as_posix(),
+                "gt": gt_rel.as_posix(), "kind": "cloud" if var.is_cloud else "mesh", "n": int(len(var.points)),
+                "params": _jsonable(var.params), "seed": int(seed),
+            }
+            if var.keypoints is not None:
+                kp_rel = Path(vname) / f"{shape}.keypoints.npz"
+                buf = _bytes_io.BytesIO()
+                np.savez(buf, keypoints=var.keypoints, visible=var.keypoints_visible)
+                atomic_write_bytes(out / kp_rel, buf.getvalue())
+                entry["keypoints"] = kp_rel.as_posix()
+            entries.append(entry)
+    index = {"seed": int(seed), "split": split, "variants": names, "overrides": _jsonable(overrides), "entries": entries}
+    atomic_write_bytes(out / "variants.json", json.dumps(index, indent=1).encode())
+    return entries
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Command line
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text  # a bare word such as ball / isotropic
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Parse ``variant.amount=value`` strings (values as JSON, else strings) into ``make_variants`` overrides.
+
+    Examples
+    --------
+    >>> parse_overrides(["clutter.fraction=0.2", "depth_scan.image_size=[160,120]"])
+    {'clutter': {'fraction': 0.2}, 'depth_scan': {'image_size': [160, 120]}}
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        vname, dot, amount = key.strip().partition(".")
+        if not eq or not dot or not vname or not amount:
+            raise InputError(f"--set expects VARIANT.AMOUNT=VALUE, got {item!r}")
+        if vname not in VARIANTS:
+            raise InputError(f"--set {item!r}: unknown variant {vname!r}; known: {', '.join(VARIANTS)}")
+        out.setdefault(vname, {})[amount.strip()] = _parse_value(value.strip())
+    return out
+
+
+def _cli(args: argparse.Namespace) -> int:
+    names = None if not args.variants else [s.strip() for s in args.variants.split(",") if s.strip()]
+    overrides = parse_overrides(args.set or [])
+    entries = make_variants(args.data, args.out, args.seed, variants=names, split=args.split, **overrides)
+    print(f"wrote {len(entries)} variant files to {args.out} (index: {Path(args.out) / 'variants.json'})")
+    return 0
+
+
+def add_cli(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``ifmatch data variants``."""
+    def _summary(fn: Callable) -> str:
+        first = (fn.__doc__ or "").strip().splitlines()[0]
+        return re.sub(r":func:`(\w+)`", r"\1", first).replace("``", "")
+
+    lines = "\n".join(f"  {name:<18} {_summary(fn)}" for name, fn in VARIANTS.items())
+    p = subparsers.add_parser(
+        "variants",
+        help="write the paper's corrupted benchmark variants of clean test meshes, with ground truth",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(
+            "For each clean test mesh (the 'test' list of DIR/split.json, meshes in DIR/meshes/) write\n"
+            "  OUT/<variant>/<shape>.ply      mesh, or point cloud (no faces)\n"
+            "  OUT/<variant>/<shape>.gt.npy   index of the clean vertex each point came from, -1 = clutter/outlier\n"
+            "  OUT/variants.json              index: variant, shape, files, params, seed\n"
+            "Lengths are in unit radii (the paper's unit-sphere normalisation: 1.03 x the largest vertex\n"
+            "distance from the bounding-box centre). Variants (defaults = the paper's amounts):\n" + lines
+        ),
+        epilog="example:\n  ifmatch data variants --data data/humans --out data/variants --seed 0 \\\n"
+        "      --variants clutter,outliers --set clutter.fraction=0.2 --set outliers.n_points=5000\n"
+        "Amount names are the keyword arguments of the functions in ifmatch.corrupt.",
+    )
+    p.add_argument("--data", required=True, metavar="DIR", help="humans/benchmark folder with split.json and meshes/")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same files; default 0)")
+    p.add_argument("--variants", default="", metavar="A,B", help="comma-separated subset (default: all)")
+    p.add_argument("--split", default="test", help="which split.json list to corrupt (default: test)")
+    p.add_argument(
+        "--set", action="append", metavar="VARIANT.AMOUNT=VALUE",
+        help="override an amount, e.g. clutter.fraction=0.2 or missing_parts.method=ball (repeatable)",
+    )
+    p.set_defaults(func=_cli)
