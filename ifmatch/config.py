@@ -260,27 +260,43 @@ class InferConfig:
     # `patience` steps; patience 0 = off (upstream: no early stop)
     patience: int = 100
     min_delta: float = 1e-4
-    # input points used per step (upstream: 8000)
+    # template surface points deformed per step (upstream: 8000 at test time)
     n_points: int = 8000
+    # at most this many input points enter the Chamfer term (a random subset of larger inputs)
+    max_target_points: int = 20000
+    # fraction of the largest input -> template Chamfer distances dropped (robust to clutter); 0 = Eq. 10
+    chamfer_trim: float = 0.0
+    # weight of the latent prior mean(alpha^2) added to both stages' objectives. 0 = none (Eq. 10 has no prior
+    # term); the training weight loss.latent (1e6) would pin the latent when added to an unweighted Chamfer
+    latent_weight: float = 0.0
     # latent initialisation: "mean" (mean training latent) or "retrieval" (the training latents whose deformed
     # templates fit the input best by Chamfer; calibration.md: mean init was up to 13x worse). The paper does
     # not say; upstream starts from training latent #0.
     init: str = "retrieval"
     # number of retrieved latents refined independently (the best final fit wins); 1 with init="mean"
     n_restarts: int = 3
+    # template surface points per training latent when ranking them for retrieval
+    retrieval_points: int = 1000
     # grid search over yaw angles (about +Y) for inputs that are not aligned, and how many angles
     rotation_search: bool = False
     n_rotations: int = 8
+    # also try each yaw upside down (180 degrees about +Z)
+    rotation_flip: bool = False
     # Loop-subdivision levels of the template on which the final map is evaluated (0 = training template)
     dense_template_subdiv: int = 0
     # optional wall-time budget per shape (seconds); None = no limit
     time_budget_s: Optional[float] = None
+    # a source point whose distance to its deformed template exceeds this (normalised frame, unit sphere) is
+    # flagged as an outlier by the map (ifmatch.match)
+    outlier_threshold: float = 0.04
 
     def __post_init__(self) -> None:
-        _check_positive("infer", self, ("stage1_lr", "stage2_lr", "n_points", "n_restarts", "n_rotations",
-                                        "time_budget_s"))
-        _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta",
+        _check_positive("infer", self, ("stage1_lr", "stage2_lr", "n_points", "max_target_points", "n_restarts",
+                                        "retrieval_points", "n_rotations", "time_budget_s", "outlier_threshold"))
+        _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",
                                         "dense_template_subdiv"), allow_zero=True)
+        if not 0.0 <= self.chamfer_trim < 1.0:
+            raise InputError(f"infer.chamfer_trim must be in [0, 1), got {self.chamfer_trim!r}")
         _check_choice("infer", "init", self.init, ("mean", "retrieval"))
 
 
@@ -339,7 +355,7 @@ def _quick() -> Config:
         train=TrainConfig(batch_size=4, epochs=5, lr=1e-3, lr_latent=1e-3, checkpoint_every=20, log_every=5,
                           num_threads=1, max_minutes=1.0),
         infer=InferConfig(stage1_steps=20, stage1_lr=1e-3, stage2_steps=30, stage2_lr=1e-3, patience=10,
-                          n_points=512, n_restarts=1, n_rotations=4, dense_template_subdiv=0,
+                          n_points=512, max_target_points=2000, retrieval_points=256, n_restarts=1, n_rotations=4, dense_template_subdiv=0,
                           time_budget_s=30.0),
     )
 

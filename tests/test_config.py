@@ -92,6 +92,8 @@ def test_overrides_parse_by_type():
     ("model.dropout=1.0", "model.dropout"),
     ("train.batch_size=0", "train.batch_size"),
     ("loss.sdr=-1", "loss.sdr"),
+    ("infer.chamfer_trim=1", "infer.chamfer_trim"),
+    ("infer.outlier_threshold=0", "infer.outlier_threshold"),
 ])
 def test_bad_overrides_name_the_key(item, key):
     with pytest.raises(InputError) as e:
