@@ -308,7 +308,12 @@ def rbf_interpolate(query: torch.Tensor, centres: torch.Tensor, values: torch.Te
     v64 = values.to(torch.float64)
 
     with torch.no_grad():
-        r2 = (c64[..., :, None, :] - c64[..., None, :, :]).pow(2).sum(-1)  # (B, N, K, K)
+        # Pairwise squared distances via the Gram matrix of centred coordinates (precise in float64, and
+        # several times faster than reducing a (B, N, K, K, 3) difference tensor).
+        cc = c64 - c64.mean(-2, keepdim=True)
+        sq = cc.pow(2).sum(-1)
+        r2 = (sq[..., :, None] + sq[..., None, :] - 2.0 * cc @ cc.transpose(-1, -2)).clamp_(min=0.0)
+        r2.diagonal(dim1=-2, dim2=-1).zero_()  # (B, N, K, K)
         phi = rbf_kernel(r2, kind, eps0)
         if ridge:
             phi = phi + ridge * torch.eye(K, dtype=phi.dtype, device=phi.device)
@@ -316,7 +321,8 @@ def rbf_interpolate(query: torch.Tensor, centres: torch.Tensor, values: torch.Te
         eye = torch.eye(K, dtype=phi.dtype, device=phi.device).expand(B, N, K, K)
         sol, lu_info = torch.linalg.solve_ex(phi, torch.cat([v64[..., None], eye], dim=-1))
         w = sol[..., 0]
-        cond = torch.linalg.matrix_norm(phi, ord=1) * torch.linalg.matrix_norm(sol[..., 1:], ord=1)
+        # 1-norm = largest absolute column sum (written out: much faster than matrix_norm on tiny matrices).
+        cond = phi.abs().sum(-2).amax(-1) * sol[..., 1:].abs().sum(-2).amax(-1)
         bad = (lu_info != 0) | ~torch.isfinite(cond) | (cond > max_cond) | ~torch.isfinite(w).all(-1)
         n_bad = int(bad.sum())
         if n_bad and fallback == "pinv":
@@ -332,7 +338,8 @@ def rbf_interpolate(query: torch.Tensor, centres: torch.Tensor, values: torch.Te
         }
 
     q64 = query.to(torch.float64)
-    rq = (q64[..., None, :] - c64).pow(2).sum(-1)  # (B, N, K), differentiable in query
+    d = q64[..., None, :] - c64
+    rq = d[..., 0] ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2  # (B, N, K), differentiable in query
     sigma = (rbf_kernel(rq, kind, eps0) * w).sum(-1)
     if n_bad and fallback == "nearest":
         nearest = v64.gather(-1, rq.detach().argmin(-1, keepdim=True))[..., 0]
