@@ -31,6 +31,10 @@ Design choices (see ``shared/notes/method.md``):
 * The weights ``w`` depend only on centres and values, which are data: they are computed without autograd
   and gradients reach the query only through the final kernel evaluation ``phi(|x_hat - p_k|)``. Passing
   centres or values that require grad is refused rather than silently cut.
+* Neighbour search: scipy cKDTree per shape (default). Measured on one thread of a shared 2-core machine,
+  M = 100k targets, N = 8k queries, k = 8: tree build + query 0.10-0.14 s (query alone on a prebuilt
+  ``KnnIndex`` 0.04-0.09 s) against 6.8-9.6 s for chunked ``torch.cdist`` + ``topk``; build trees once per
+  target shape (``KnnIndex``) and reuse them.
 * Micchelli's theorem (not the positivity argument of the supplementary) makes ``Phi`` non-singular for
   *distinct* centres for both kernels; duplicated or nearly coincident samples make it singular. Such
   systems are detected by their 1-norm condition number, counted, logged and solved by a truncated-spectrum
@@ -364,7 +368,7 @@ def interpolated_sdf(deformed: torch.Tensor, target_points: torch.Tensor, target
     target_points : (B, M, 3) float tensor
         The target's SDF samples (all of them, not a mini-batch subset, for dense neighbourhoods).
     target_sdf : (B, M) float tensor
-        Their signed distances (negative inside).
+        Their signed distances (negative inside). Target points and values are data: they are detached.
     k : int
         Neighbours per point (paper / upstream: 8).
     kind, eps0 : see ``rbf_kernel``.
