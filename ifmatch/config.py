@@ -176,9 +176,11 @@ class LossConfig:
     sdr: float = 50.0
     smooth: float = 5.0
     vol: float = 20.0
-    # weight of the latent prior mean(alpha^2) over the batch's latent entries. Not in the paper's Eq. 8;
-    # DIF-Net / upstream use 1e6.
-    latent: float = 1e6
+    # weight of the latent prior ``losses.latent_loss`` = mean over shapes of |alpha|^2 (sum over entries).
+    # Not in the paper's Eq. 8 (the paper is silent). Our default 1e-3 is a DeepSDF-like prior: with 1e6 the
+    # prior term dominated every other term at initialisation (1500 vs ~300 for the rest, quick preset) and
+    # pins the codes. Upstream's 1e6 multiplies mean(alpha^2) over *entries*: 1e6/256 in this form.
+    latent: float = 1e-3
     # inner weights of L_SDF (SIREN): |f - sigma| on volume points and surface value, exp(-C|f|) off surface,
     # 1 - <grad f, n> on the surface, | |grad f| - 1 | everywhere
     sdf_value: float = 3e3
@@ -267,7 +269,7 @@ class InferConfig:
     # fraction of the largest input -> template Chamfer distances dropped (robust to clutter); 0 = Eq. 10
     chamfer_trim: float = 0.0
     # weight of the latent prior mean(alpha^2) added to both stages' objectives. 0 = none (Eq. 10 has no prior
-    # term); the training weight loss.latent (1e6) would pin the latent when added to an unweighted Chamfer
+    # term); a training-size prior weight (upstream: 1e6 on mean(alpha^2)) would pin the latent when added to an unweighted Chamfer
     latent_weight: float = 0.0
     # latent initialisation: "mean" (mean training latent) or "retrieval" (the training latents whose deformed
     # templates fit the input best by Chamfer; calibration.md: mean init was up to 13x worse). The paper does
@@ -321,13 +323,13 @@ SECTIONS: dict[str, type] = {"data": DataConfig, "model": ModelConfig, "loss": L
 # --------------------------------------------------------------------------------------------------------
 LOSS_WEIGHTS: dict[str, dict[str, Any]] = {
     # the paper: Lambda = (1, 500, 50, 5, 20), SIREN's inner SDF weights, multiquadric SDR, det(I + grad D)
-    "paper": dict(sdf=1.0, surf=500.0, sdr=50.0, smooth=5.0, vol=20.0, latent=1e6,
+    "paper": dict(sdf=1.0, surf=500.0, sdr=50.0, smooth=5.0, vol=20.0, latent=1e-3,
                   sdf_value=3e3, sdf_offsurface=1e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
                   sdr_kernel="multiquadric", sdr_eps0=1e-3, sdr_eta=0.1, sdr_k=8,
                   sdr_surface=0.0, sdr_surface_eta=0.5, volume_form="deformation", surf_squared=False),
     # the public code (method.md): off-surface 5e2, surf 5e3 squared, vol 0.1 on det(grad D), linear kernel,
     # SDR 2e2 on near-surface points (clamp 0.1) + 2e2 on template surface points (clamp 0.5)
-    "upstream": dict(sdf=1.0, surf=5e3, sdr=2e2, smooth=5.0, vol=0.1, latent=1e6,
+    "upstream": dict(sdf=1.0, surf=5e3, sdr=2e2, smooth=5.0, vol=0.1, latent=1e6 / 256,
                      sdf_value=3e3, sdf_offsurface=5e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
                      sdr_kernel="linear", sdr_eps0=1e-3, sdr_eta=0.1, sdr_k=8,
                      sdr_surface=2e2, sdr_surface_eta=0.5, volume_form="displacement", surf_squared=True),

@@ -54,7 +54,7 @@ def test_configs_are_frozen():
 def test_loss_presets():
     assert loss_preset("paper") == LossConfig()
     u = loss_preset("upstream")
-    assert (u.surf, u.vol, u.sdr, u.sdf_offsurface, u.latent) == (5e3, 0.1, 2e2, 5e2, 1e6)
+    assert (u.surf, u.vol, u.sdr, u.sdf_offsurface, u.latent) == (5e3, 0.1, 2e2, 5e2, 1e6 / 256)
     assert u.sdr_kernel == "linear" and u.volume_form == "displacement" and u.surf_squared is True
     assert u.sdr_surface == 2e2 and u.sdr_surface_eta == 0.5 and u.sdr_eta == 0.1
     assert set(LOSS_WEIGHTS["paper"]) == set(LOSS_WEIGHTS["upstream"]) == {f.name for f in dataclasses.fields(LossConfig)}
