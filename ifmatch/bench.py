@@ -88,8 +88,9 @@ def bench_preprocess(args: argparse.Namespace) -> dict[str, Any]:
     The body is the ``template.ply`` that :func:`ifmatch.humans.make_humans` writes (mean adult, rest
     pose, canonical frame, 13,348 vertices), preprocessed with 20,000 surface and 400,000 volume samples
     and the exact SDF. ``seconds_per_shape`` is the median of ``--repeats`` runs of
-    :func:`ifmatch.sampling.preprocess_mesh` (mesh already in memory); ``sdf_seconds`` the median time of
-    the signed-distance query alone on the same points.
+    :func:`ifmatch.sampling.preprocess_mesh` (mesh already in memory), ``cpu_seconds_per_shape`` the
+    CPU time of the same runs (all threads), ``sdf_seconds`` the median wall time of the signed-distance
+    query alone on the same points.
     """
     import numpy as np
 
@@ -122,19 +123,24 @@ def bench_preprocess(args: argparse.Namespace) -> dict[str, Any]:
     record["mesh_vertices"], record["mesh_faces"] = int(len(v)), int(len(f))
     record["n_surface"], record["n_volume"] = n_surface, n_volume
 
-    times, sdf_times = [], []
+    times, cpu_times, sdf_times = [], [], []
     for i in range(max(1, repeats)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         d = preprocess_mesh(v, f, n_surface=n_surface, n_volume=n_volume, seed=i, sdf_method="exact")
         times.append(time.perf_counter() - t0)
+        cpu_times.append(time.process_time() - c0)
         t0 = time.perf_counter()
         signed_distance(d["volume_points"], d["vertices"], d["faces"], method="exact", orient=False)
         sdf_times.append(time.perf_counter() - t0)
-        print(f"preprocess run {i}: {times[-1]:.2f} s (sdf alone {sdf_times[-1]:.2f} s)", flush=True)
+        print(f"preprocess run {i}: {times[-1]:.2f} s wall, {cpu_times[-1]:.2f} s CPU "
+              f"(sdf alone {sdf_times[-1]:.2f} s wall)", flush=True)
     record["sdf_method"] = str(d["sdf_method"])
     record["inside_fraction"] = float(np.mean(d["volume_sdf"] < 0))
     record["seconds_per_shape"] = float(statistics.median(times))
     record["seconds_per_shape_runs"] = [round(t, 3) for t in times]
+    # CPU seconds summed over this process's threads: the work, unlike the wall time, hardly depends on
+    # what else runs on the machine.
+    record["cpu_seconds_per_shape"] = float(statistics.median(cpu_times))
     record["sdf_seconds"] = float(statistics.median(sdf_times))
     record["target_seconds_per_shape"] = PREPROCESS_TARGET_S
     record["meets_target"] = bool(record["seconds_per_shape"] <= PREPROCESS_TARGET_S) if not tiny else None

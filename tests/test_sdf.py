@@ -211,3 +211,19 @@ def test_hollow_shell_inner_kept():
     assert not changed
     s = signed_distance(np.array([[0.0, 0, 0], [0.75, 0, 0], [1.5, 0, 0]]), v, f)
     assert s[0] > 0 and s[1] < 0 and s[2] > 0
+
+
+def test_coherent_order_is_a_permutation_and_result_order_independent(sphere):
+    from ifmatch.sdf import coherent_order
+
+    v, f, _ = sphere
+    rng = np.random.default_rng(7)
+    p = rng.uniform(-1.3, 1.3, size=(6000, 3))  # above the reordering threshold
+    o = coherent_order(p)
+    assert np.array_equal(np.sort(o), np.arange(len(p)))
+    assert np.array_equal(coherent_order(np.zeros((5, 3))), np.arange(5))
+    for method in ("exact", "winding"):
+        s = signed_distance(p, v, f, method=method)
+        # per-point values must not depend on the internal reordering: compare with an unordered batch
+        # (1500 points are below the threshold, so they are queried in the given order)
+        np.testing.assert_array_equal(s[:1500], signed_distance(p[:1500], v, f, method=method))
