@@ -111,12 +111,11 @@ def _check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
+def _as_rng(rng: np.random.Generator | int) -> np.random.Generator:
+    """A Generator as is, an int as the seed of a new one; anything else (None included) is an error."""
     if isinstance(rng, np.random.Generator):
         return rng
-    if rng is None or isinstance(rng, (int, np.integer)):
-        if rng is None:
-            raise InputError("pass a seed or a numpy Generator (variants are always seeded)")
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
         return np.random.default_rng(int(rng))
     raise InputError(f"rng must be a numpy Generator or an int seed, got {type(rng).__name__}")
 
@@ -165,13 +164,6 @@ def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
 
 
-def _vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Barycentric vertex areas (a third of each incident face), (V,)."""
-    a = np.zeros(len(V))
-    np.add.at(a, F.ravel(), np.repeat(_face_areas(V, F) / 3.0, 3))
-    return a
-
-
 def nearest_corner(vertices: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, points: np.ndarray) -> np.ndarray:
     """For points lying on given triangles, the index of the nearest of the triangle's three corners.
 
@@ -209,7 +201,7 @@ def sample_surface(
     faces : (F, 3) int
     n : int
         Number of samples.
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     face_weights : (F,) float, optional
         Extra non-negative weight per face (density variation).
 
@@ -218,6 +210,7 @@ def sample_surface(
     points : (n, 3) float64
     face_ids : (n,) int64
     """
+    rng = _as_rng(rng)
     p = _face_areas(vertices, faces)
     if face_weights is not None:
         p = p * face_weights
@@ -292,7 +285,7 @@ def remeshed(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     target_vertices : int
         Approximate vertex count of the output (FAUST remeshed: ~5,000).
     method : {"isotropic", "decimate"}
@@ -310,10 +303,15 @@ def remeshed(
         Mesh; ``gt`` = nearest corner of the clean triangle each output vertex projects to.
     """
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     target_vertices = _count("target_vertices", target_vertices)
     jitter = _positive("jitter", jitter, allow_zero=True)
     if method == "isotropic":
-        import gpytoolbox
+        import warnings
+
+        with warnings.catch_warnings():  # gpytoolbox imports deprecated scipy/numpy names
+            warnings.simplefilter("ignore", DeprecationWarning)
+            import gpytoolbox
 
         area = float(_face_areas(V, F).sum())
         # A regular triangulation with edge h has about A / (sqrt(3)/2 h^2) vertices.
@@ -363,7 +361,7 @@ def density(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     n_points : int
         Number of output points.
     ratio : float
@@ -377,6 +375,7 @@ def density(
         Point cloud; ``gt`` = nearest corner of the sampled triangle.
     """
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     n_points = _count("n_points", n_points)
     ratio = float(ratio)
     if not np.isfinite(ratio) or ratio < 1.0:
@@ -420,7 +419,7 @@ def noisy_cloud(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     n_points : int
         Number of points.
     sigma : float
@@ -432,6 +431,7 @@ def noisy_cloud(
         Point cloud; ``gt`` = nearest corner of the triangle each point was sampled on (before noise).
     """
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     n_points = _count("n_points", n_points)
     sigma = _positive("sigma", sigma, allow_zero=True)
     _, r = unit_radius(V)
@@ -469,7 +469,7 @@ def clutter(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     fraction : float
         Fraction of the **output** points that are clutter (paper: 10%; supplementary sweep 15-30%).
         ``round(fraction * n_points)`` clutter points, the rest on the surface.
@@ -486,6 +486,7 @@ def clutter(
         Point cloud, surface points first then clutter; ``gt = -1`` exactly on the clutter points.
     """
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     fraction = _fraction("fraction", fraction)
     n_points = _count("n_points", n_points)
     sigma = _positive("sigma", sigma, allow_zero=True)
@@ -529,7 +530,7 @@ def outliers(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     n_points : int
         Total number of points.
     fraction : float
@@ -548,6 +549,7 @@ def outliers(
         Point cloud; ``gt = -1`` exactly on the outliers.
     """
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     n_points = _count("n_points", n_points)
     fraction = _fraction("fraction", fraction)
     outlier_sigma = _positive("outlier_sigma", outlier_sigma)
@@ -605,7 +607,7 @@ def missing_parts(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     fraction : float
         Fraction of the surface area to remove (paper: not stated; default 0.2).
     method : {"plane", "ball"}
@@ -624,6 +626,7 @@ def missing_parts(
         ``params["removed_area_fraction"]`` the area actually removed.
     """
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     fraction = _fraction("fraction", fraction)
     n_regions = _count("n_regions", n_regions)
     farea = _face_areas(V, F)
@@ -730,7 +733,7 @@ def depth_scan(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    rng : numpy Generator
+    rng : numpy Generator or int seed
     distance, azimuth_deg, elevation_deg : float
         The viewpoint, see :func:`camera_frame` (distance in unit radii).
     image_size : (width, height) int
@@ -759,6 +762,7 @@ def depth_scan(
     import trimesh
 
     V, F = _check_mesh(vertices, faces)
+    rng = _as_rng(rng)
     W, H = (_count("image_size", s) for s in image_size)
     fov = float(fov_y_deg)
     if not 0 < fov < 180:
@@ -846,7 +850,9 @@ def variant_rng(seed: int, variant: str, shape: str = "") -> np.random.Generator
     return np.random.default_rng([int(seed), zlib.crc32(variant.encode()), zlib.crc32(shape.encode())])
 
 
-def make_variant(name: str, vertices: np.ndarray, faces: np.ndarray, seed: int, shape: str = "", **params: Any) -> Variant:
+def make_variant(
+    name: str, vertices: np.ndarray, faces: np.ndarray, seed: int, shape: str = "", **params: Any
+) -> Variant:
     """Make one variant by registry name, seeded by ``(seed, name, shape)``.
 
     Parameters
@@ -1019,7 +1025,9 @@ def make_variants(
                 atomic_write_bytes(out / kp_rel, buf.getvalue())
                 entry["keypoints"] = kp_rel.as_posix()
             entries.append(entry)
-    index = {"seed": int(seed), "split": split, "variants": names, "overrides": _jsonable(overrides), "entries": entries}
+    index = {
+        "seed": int(seed), "split": split, "variants": names, "overrides": _jsonable(overrides), "entries": entries,
+    }
     atomic_write_bytes(out / "variants.json", json.dumps(index, indent=1).encode())
     return entries
 

@@ -169,7 +169,9 @@ def _add(pl: Any, P: np.ndarray, F: np.ndarray | None, colors: Any, point_size: 
         elif c.shape == (len(P),):
             kw.update(scalars=c.astype(np.float64), cmap=cmap, show_scalar_bar=False)
         else:
-            raise InputError(f"colors must be (N, 3) RGB, (N,) scalars or a colour name; got shape {c.shape} for N={len(P)}")
+            raise InputError(
+                f"colors must be (N, 3) RGB, (N,) scalars or a colour name; got shape {c.shape} for N={len(P)}"
+            )
     if F is not None:
         mesh = pv.PolyData.from_regular_faces(P, F)
         pl.add_mesh(mesh, smooth_shading=True, **kw)

@@ -235,6 +235,10 @@ def test_determinism_and_seed_streams(body):
         a = C.make_variant(name, V, F, 7, shape="s", **SMALL[name])
         b = C.make_variant(name, V, F, 7, shape="s", **SMALL[name])
         assert np.array_equal(a.points, b.points) and np.array_equal(a.gt, b.gt)
+    by_int = C.noisy_cloud(V, F, 11, n_points=50)  # an int seed is accepted as well as a Generator
+    assert np.array_equal(by_int.points, C.noisy_cloud(V, F, np.random.default_rng(11), n_points=50).points)
+    with pytest.raises(InputError):
+        C.noisy_cloud(V, F, None)
     a = C.make_variant("noisy_cloud", V, F, 7, shape="s", n_points=100)
     assert not np.array_equal(a.points, C.make_variant("noisy_cloud", V, F, 8, shape="s", n_points=100).points)
     assert not np.array_equal(a.points, C.make_variant("noisy_cloud", V, F, 7, shape="t", n_points=100).points)
