@@ -169,6 +169,9 @@ class GeodesicDistances:
         self.area = surface_area(self.vertices, self.faces)
         self.labels = vertex_components(self.n_vertices, self.faces)
         self.n_components = int(self.labels.max()) + 1
+        self._used = np.unique(self.faces)
+        self._compact = np.full(self.n_vertices, -1, dtype=np.int64)  # vertex -> index among referenced ones
+        self._compact[self._used] = np.arange(len(self._used))
         self._cross_component = cross_component
         self._diameter: float | None = None
         self._t_coef = float(t_coef)
@@ -179,17 +182,28 @@ class GeodesicDistances:
 
     # -- raw single-source solves -------------------------------------------------------------------------
     def _solve(self, source: int) -> np.ndarray:
-        """Distances from one vertex, float64, with the component fix NOT yet applied."""
+        """Distances from one vertex, float64, with the component fix NOT yet applied.
+
+        Solvers run on the referenced vertices only (potpourri3d drops vertices used by no face); an isolated
+        vertex is a component of its own, at distance 0 from itself and ``inf`` from everything else.
+        """
         self.n_solves += 1
+        d = np.full(self.n_vertices, np.inf)
+        s = int(self._compact[source])
+        if s < 0:
+            d[source] = 0.0
+            return d
         if self.method == "exact":
-            return exact_geodesic(self.vertices, self.faces, source)
+            d[self._used] = exact_geodesic(self.vertices[self._used], self._compact[self.faces], s)
+            return d
         if self._solver is None:
             import potpourri3d as pp3d
 
             self._solver = pp3d.MeshHeatMethodDistanceSolver(
-                self.vertices, self.faces, t_coef=self._t_coef, use_robust=True
+                self.vertices[self._used], self._compact[self.faces], t_coef=self._t_coef, use_robust=True
             )
-        return np.asarray(self._solver.compute_distance(int(source)), dtype=np.float64)
+        d[self._used] = np.asarray(self._solver.compute_distance(s), dtype=np.float64)
+        return d
 
     def _fill_value(self) -> float:
         if self._cross_component != "diameter":

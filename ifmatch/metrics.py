@@ -226,7 +226,6 @@ def evaluate_pair(
         raise InputError(f"ground-truth target vertices reach {true_v.max()}, the target mesh has {n_mesh}")
 
     # Step 2: predicted target vertex of each source point.
-    n_tgt = None
     if tgt_gt_vertices is not None:
         tgt_gt = _as_index(tgt_gt_vertices, "tgt_gt_vertices")
         n_tgt = len(tgt_gt)

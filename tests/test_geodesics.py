@@ -121,3 +121,18 @@ def test_bad_input_raises():
         GeodesicDistances(m.vertices, m.faces, method="dijkstra")
     with pytest.raises(InputError):
         GeodesicDistances(m.vertices, np.array([[0, 1, 999]]))
+
+
+def test_isolated_vertex_is_its_own_component():
+    m = trimesh.creation.icosphere(2)
+    V = np.vstack([m.vertices, [[5.0, 5.0, 5.0]]])
+    iso = len(V) - 1
+    for method in ("heat", "exact"):
+        g = GeodesicDistances(V, m.faces, method=method)
+        assert g.n_components == 2
+        row = g.distances_from([0])[0]
+        ref = GeodesicDistances(m.vertices, m.faces, method=method).distances_from([0])[0]
+        np.testing.assert_allclose(row[:iso], ref, rtol=1e-6)
+        assert row[iso] == pytest.approx(g.diameter)
+        row_iso = g.distances_from([iso])[0]
+        assert row_iso[iso] == 0 and np.allclose(row_iso[:iso], g.diameter)
