@@ -304,7 +304,7 @@ ROW_FIELDS = [
     "variant", "method", "pair", "source", "target", "mode", "status", "error_x100", "median_error_x100",
     "n_points", "n_evaluable", "n_evaluated", "coverage", "n_no_gt", "n_no_pred", "n_pred_on_clutter", "seconds",
     "keypoint_error", "keypoint_error_x100", "n_keypoints", "outlier_tp", "outlier_fp", "outlier_fn",
-    "outlier_tn", "outlier_precision", "outlier_recall", "message",
+    "outlier_tn", "outlier_precision", "outlier_recall", "method_timings", "message",
 ]
 
 
@@ -380,13 +380,13 @@ def machine_info() -> dict:
         "cpu_model": _cpu_model(), "cpu_count": os.cpu_count(), "ifmatch": __version__, "versions": versions,
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
     }
-    try:
-        import torch  # noqa: F401 - only if already importable; for the GPU name
-
-        if "torch" in sys.modules and torch.cuda.is_available():
-            info["gpu"] = torch.cuda.get_device_name(0)
-    except Exception:  # noqa: BLE001 - optional information only
-        pass
+    torch = sys.modules.get("torch")  # only when a method already imported it (importing it costs seconds)
+    if torch is not None:
+        try:
+            if torch.cuda.is_available():
+                info["gpu"] = torch.cuda.get_device_name(0)
+        except Exception:  # noqa: BLE001 - optional information only
+            pass
     return info
 
 
@@ -645,8 +645,8 @@ def evaluate_benchmark(
             try:
                 p2p, outlier, own_t = _call_method(fn, src, tgt)
             except Exception as exc:  # noqa: BLE001 - one failing pair must not end a long benchmark run
-                row.update(status="failed", seconds=time.perf_counter() - t0,
-                           message=f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}")
+                first = (str(exc).strip().splitlines() or [""])[0]
+                row.update(status="failed", seconds=time.perf_counter() - t0, message=f"{type(exc).__name__}: {first}")
                 warnings.warn(f"{name} failed on {v} {es.shape}->{et.shape}: {row['message']}", stacklevel=2)
                 rows.append(row)
                 continue
@@ -676,7 +676,7 @@ def evaluate_benchmark(
                 row.update(outlier_tp=c["tp"], outlier_fp=c["fp"], outlier_fn=c["fn"], outlier_tn=c["tn"],
                            outlier_precision=p, outlier_recall=r)
             if own_t:
-                row["message"] = json.dumps(_jsonable(own_t), separators=(",", ":"))
+                row["method_timings"] = json.dumps(_jsonable(own_t), separators=(",", ":"))
             rows.append(row)
         remaining_per_target[et.shape] -= 1
         if remaining_per_target[et.shape] == 0:

@@ -314,6 +314,7 @@ def test_outlier_flag_precision_recall(bench, tmp_path):
     text = (tmp_path / "outlier_flag.md").read_text()
     assert f"{N_CLUTTER / (N_CLUTTER + 1):.3f}" in text and "1.000" in text
     assert res.error("clutter", "flagger") == pytest.approx(0.0, abs=1e-6)
+    assert all(json.loads(r["method_timings"]) == {"map": 0.0} for r in res.rows)  # .match's own timings
 
 
 def test_outlier_flag_counts():
@@ -450,3 +451,28 @@ def test_build_methods_rejects_unknown_and_empty():
         build_methods(["surface_only"])
     methods, notes = build_methods(["euclidean", "zoomout"])
     assert set(methods) == {"euclidean", "zoomout"} and notes == []
+
+
+def test_reads_what_corrupt_make_variants_writes(tmp_path):
+    # the real writer of the layout: index, files, gt arrays, recorded clean sources
+    from ifmatch.baselines import euclidean_nn
+    from ifmatch.corrupt import make_variants
+
+    m = trimesh.creation.icosphere(2)
+    (tmp_path / "h" / "meshes").mkdir(parents=True)
+    for i, s in enumerate("abc"):
+        save_mesh(tmp_path / "h" / "meshes" / f"{s}.ply", m.vertices * (1 + 0.1 * i), m.faces)
+    (tmp_path / "h" / "split.json").write_text(json.dumps({"train": [], "test": list("abc")}))
+    make_variants(tmp_path / "h", tmp_path / "v", 0, variants=["clutter", "missing_parts"],
+                  clutter={"n_points": 200})
+    bench = {"gts": {}}
+    for v in ("clutter", "missing_parts"):
+        for s in "abc":
+            bench["gts"][(v, s)] = np.load(tmp_path / "v" / v / f"{s}.gt.npy")
+    res = evaluate_benchmark(tmp_path / "v", {"euclidean": euclidean_nn, "oracle": _oracle(bench)},
+                             tmp_path / "out", progress=False)
+    assert res.error("missing_parts", "oracle") == pytest.approx(0.0, abs=1e-6)  # clean full target
+    e = res.error("clutter", "euclidean")
+    assert 0 < e < 15  # scaled spheres: nearest neighbour is close but sampled clouds differ
+    rows = [r for r in res.rows if r["variant"] == "clutter"]
+    assert all(r["n_no_gt"] == 20 and r["n_evaluable"] == 180 for r in rows)
