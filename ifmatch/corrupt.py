@@ -300,7 +300,8 @@ def remeshed(
     Returns
     -------
     Variant
-        Mesh; ``gt`` = nearest corner of the clean triangle each output vertex projects to.
+        Mesh, vertices in random order; ``gt`` = nearest corner of the clean triangle each output vertex
+        projects to.
     """
     V, F = _check_mesh(vertices, faces)
     rng = _as_rng(rng)
@@ -329,6 +330,7 @@ def remeshed(
     if len(G) == 0:
         raise InputError("remeshing produced an empty mesh; raise target_vertices")
     used = np.unique(G)
+    used = used[rng.permutation(len(used))]  # decimation keeps clean vertices in clean order: hide it
     remap = -np.ones(len(U), dtype=np.int64)
     remap[used] = np.arange(len(used))
     U, G = U[used], remap[G]
@@ -483,7 +485,7 @@ def clutter(
     Returns
     -------
     Variant
-        Point cloud, surface points first then clutter; ``gt = -1`` exactly on the clutter points.
+        Point cloud, clutter at random positions in the array; ``gt = -1`` exactly on the clutter points.
     """
     V, F = _check_mesh(vertices, faces)
     rng = _as_rng(rng)
@@ -496,8 +498,10 @@ def clutter(
     pts, gt = _surface_cloud(V, F, rng, n_points - n_clutter, sigma, r)
     lo, hi = V.min(axis=0) - padding * r, V.max(axis=0) + padding * r
     junk = lo + rng.random((n_clutter, 3)) * (hi - lo)
+    order = rng.permutation(n_points)  # clutter mixed in: its position in the file must not give it away
     return Variant(
-        np.concatenate([pts, junk]), None, np.concatenate([gt, -np.ones(n_clutter, dtype=np.int64)]), "clutter",
+        np.concatenate([pts, junk])[order], None, np.concatenate([gt, -np.ones(n_clutter, dtype=np.int64)])[order],
+        "clutter",
         {"fraction": fraction, "n_points": n_points, "sigma": sigma, "padding": padding, "n_clutter": n_clutter},
     )
 
@@ -596,6 +600,7 @@ def missing_parts(
     method: str = "plane",
     n_regions: int = 1,
     direction: Sequence[float] | None = None,
+    shuffle: bool = True,
 ) -> Variant:
     """Part-to-whole partiality: remove connected regions of the surface, keep the remaining mesh.
 
@@ -618,11 +623,14 @@ def missing_parts(
         Number of balls (``ball`` only).
     direction : (3,) float, optional
         Plane normal pointing into the removed side (``plane`` only).
+    shuffle : bool
+        Randomly permute the kept vertices (the clean meshes share one topology, so keeping their order
+        would hand a matcher the answer).
 
     Returns
     -------
     Variant
-        Mesh of the kept faces (unreferenced vertices dropped); ``gt`` = original index of each kept vertex;
+        Mesh of the kept faces (unreferenced vertices dropped, shuffled); ``gt`` = original index of each vertex;
         ``params["removed_area_fraction"]`` the area actually removed.
     """
     V, F = _check_mesh(vertices, faces)
@@ -667,9 +675,12 @@ def missing_parts(
     if len(keep_faces) == 0:
         raise InputError("missing_parts removed the whole mesh; lower fraction")
     kept = np.unique(keep_faces)
+    if shuffle:  # else the kept vertices stay in clean-mesh order, which leaks the correspondence
+        kept = kept[rng.permutation(len(kept))]
     remap = -np.ones(len(V), dtype=np.int64)
     remap[kept] = np.arange(len(kept))
     params["removed_area_fraction"] = float(farea[removed].sum() / total)
+    params["shuffle"] = bool(shuffle)
     return Variant(V[kept].copy(), remap[keep_faces], kept.astype(np.int64), "missing_parts", params)
 
 

@@ -99,7 +99,8 @@ def test_clutter_uniform_in_padded_box(body):
     _, r = C.unit_radius(V)
     v = C.clutter(V, F, np.random.default_rng(2), fraction=0.25, n_points=4000, padding=0.1)
     junk = v.points[v.gt == -1]
-    assert len(junk) == 1000 and np.all(v.gt[:3000] >= 0) and np.all(v.gt[3000:] == -1)
+    assert len(junk) == 1000
+    assert (v.gt[:2000] == -1).sum() > 300  # mixed in, not appended at the end
     lo, hi = V.min(0) - 0.1 * r, V.max(0) + 0.1 * r
     assert np.all(junk >= lo) and np.all(junk <= hi)
     frac_low = ((junk - lo) / (hi - lo) < 0.5).mean(axis=0)
@@ -117,6 +118,7 @@ def test_remeshed_new_connectivity_gt_nearby(body, method):
     max_edge = np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1).max()
     assert np.linalg.norm(v.points - V[v.gt], axis=1).max() <= max_edge
     assert _dist_to_mesh(v.points, V, F).max() < 1e-6  # re-projected onto the clean surface
+    assert abs(np.corrcoef(np.arange(len(v.gt)), v.gt)[0, 1]) < 0.2  # vertex order unrelated to the clean one
     # gt is the nearest corner of the clean triangle each vertex lies on (brute-force oracle on a subset)
     _, fid, _ = igl.point_mesh_squared_distance(v.points, V, F)
     # (a vertex lying on a shared edge may have been assigned the neighbouring triangle: skip those)
@@ -169,6 +171,12 @@ def test_missing_parts_fraction_and_mesh(body, kw):
         assert v.params["removed_area_fraction"] == pytest.approx(removed, abs=1e-9)
         assert np.array_equal(v.points, V[v.gt]) and len(np.unique(v.gt)) == len(v.gt)
         assert len(v.points) < len(V)
+        assert not np.all(np.diff(v.gt) > 0)  # shuffled: file order does not reveal the correspondence
+        # the faces are the clean faces that survived, re-indexed
+        clean = {tuple(sorted(f)) for f in F.tolist()}
+        assert all(tuple(sorted(f)) in clean for f in v.gt[v.faces].tolist())
+    ordered = C.missing_parts(V, F, np.random.default_rng(4), shuffle=False, **kw)
+    assert np.all(np.diff(ordered.gt) > 0)
 
 
 def test_missing_parts_plane_removes_far_side(body):
