@@ -28,6 +28,9 @@ def _listing(d):
 def test_atomic_write_roundtrip(tmp_path):
     p = atomic_write(tmp_path / "sub" / "a.bin", lambda f: f.write(b"hello"))
     assert p.read_bytes() == b"hello"
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert (p.stat().st_mode & 0o777) == 0o666 & ~mask  # not mkstemp's 0600
     assert _listing(tmp_path / "sub") == ["a.bin"]
 
 
