@@ -190,9 +190,10 @@ class LossConfig:
     offsurface_c: float = 100.0
     # SDR interpolant: "multiquadric" sqrt(eps0 + r^2) (paper) or "linear" phi(r) = r (public code)
     sdr_kernel: str = "multiquadric"
-    # multiquadric shift eps0 (squared length, normalised unit-sphere frame): 1e-3 = (0.032)^2, of the order of
-    # the spacing of the 8 nearest near-surface samples; keeps the 8x8 kernel matrix well conditioned
-    sdr_eps0: float = 1e-3
+    # multiquadric shift eps0 (squared length, normalised unit-sphere frame; the paper leaves it open).
+    # Measured (sdr.py docstring, sphere at 400k-sample density, K=8): mean abs error 2.9e-4 at 1e-3,
+    # 3.7e-5 at 1e-2 (max condition 6e9, fine in float64), 1.4e-5 at 1e-1 (cond 2e12). Default 1e-2.
+    sdr_eps0: float = 1e-2
     # clamp eta of Eq. 4 (paper: 0.1 after fitting shapes in the unit sphere)
     sdr_eta: float = 0.1
     # neighbours of the RBF interpolation
@@ -325,7 +326,7 @@ LOSS_WEIGHTS: dict[str, dict[str, Any]] = {
     # the paper: Lambda = (1, 500, 50, 5, 20), SIREN's inner SDF weights, multiquadric SDR, det(I + grad D)
     "paper": dict(sdf=1.0, surf=500.0, sdr=50.0, smooth=5.0, vol=20.0, latent=1e-3,
                   sdf_value=3e3, sdf_offsurface=1e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
-                  sdr_kernel="multiquadric", sdr_eps0=1e-3, sdr_eta=0.1, sdr_k=8,
+                  sdr_kernel="multiquadric", sdr_eps0=1e-2, sdr_eta=0.1, sdr_k=8,
                   sdr_surface=0.0, sdr_surface_eta=0.5, volume_form="deformation", surf_squared=False),
     # the public code (method.md): off-surface 5e2, surf 5e3 squared, vol 0.1 on det(grad D), linear kernel,
     # SDR 2e2 on near-surface points (clamp 0.1) + 2e2 on template surface points (clamp 0.5)
@@ -367,12 +368,12 @@ def _cpu() -> Config:
     # Untuned first choice: learning rates above the paper's because the budget is ~2 h, not 12 h on an A100.
     return Config(
         name="cpu",
-        data=DataConfig(topology="notoes_collapse10pc", n_train=1000, n_test=100, n_surface_pre=20000,
-                        n_volume_pre=50000, n_surface=1000, n_sdr=1000, n_sdf_surface=1000, n_sdf_volume=2000),
-        model=ModelConfig(latent_dim=128, sdf_hidden=128, sdf_layers=2, def_hidden=128, def_layers=2,
+        data=DataConfig(topology="notoes_collapse10pc", n_train=500, n_test=20, n_surface_pre=20000,
+                        n_volume_pre=50000, n_surface=1000, n_sdr=1000, n_sdf_surface=500, n_sdf_volume=1000),
+        model=ModelConfig(latent_dim=128, sdf_hidden=64, sdf_layers=2, def_hidden=128, def_layers=2,
                           hyper_hidden=64, hyper_layers=1, dropout=0.2, sdf_dropout=0.0, def_dropout=0.0),
         loss=loss_preset("paper"),
-        train=TrainConfig(batch_size=8, epochs=60, lr=3e-4, lr_latent=1e-3, checkpoint_every=500,
+        train=TrainConfig(batch_size=8, epochs=60, lr=3e-4, lr_latent=1e-3, checkpoint_every=100,
                           log_every=50, num_threads=2, max_minutes=120.0),
         infer=InferConfig(stage1_steps=300, stage1_lr=3e-4, stage2_steps=500, stage2_lr=1e-3, patience=50,
                           n_points=4000, n_restarts=3, dense_template_subdiv=1, time_budget_s=120.0),

@@ -167,6 +167,7 @@ def loss_weights(loss_cfg) -> dict[str, float]:
         "sdf_eikonal": L.sdf * L.sdf_eikonal,
         "surf": L.surf,
         "sdr": L.sdr,
+        "sdr_surface": L.sdr_surface,
         "smooth": L.smooth,
         "vol": L.vol,
         "latent": L.latent,
@@ -181,6 +182,17 @@ class StepLoss(nn.Module):
         self.model = model
         self.cfg = cfg
         self.data = data
+
+    def _interpolate(self, deformed: torch.Tensor, idx: torch.Tensor):
+        """Eq. 2-3: the SDF of each batch shape at ``deformed`` (B, N, 3), from its K nearest volume samples."""
+        from . import sdr
+
+        L = self.cfg.loss
+        nb = self.data.knn().query(deformed, k=L.sdr_k, ids=idx.tolist())  # (B, N, k), no gradient
+        shapes = [self.data.shapes[int(i)] for i in idx]
+        centres = torch.stack([s.volume_points[n] for s, n in zip(shapes, nb)])
+        values = torch.stack([s.volume_sdf[n] for s, n in zip(shapes, nb)])
+        return sdr.rbf_interpolate(deformed, centres, values, kind=L.sdr_kernel, eps0=L.sdr_eps0)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         from . import losses, sdr
@@ -203,11 +215,15 @@ class StepLoss(nn.Module):
         else:
             terms.update(sdf_value=zero, sdf_offsurface=zero, sdf_normal=zero, sdf_eikonal=zero)
         # L_surf on template surface samples
-        if w["surf"] != 0:
+        pred = None
+        if w["surf"] != 0 or w["sdr_surface"] != 0:
             pred = self.model.deform(z, batch["t_surface"])
-            terms["surf"] = losses.surface_loss(pred, batch["t_surface_gt"], squared=L.surf_squared)
-        else:
-            terms["surf"] = zero
+        terms["surf"] = losses.surface_loss(pred, batch["t_surface_gt"], squared=L.surf_squared) if w["surf"] else zero
+        # upstream's extra SDR on template *surface* points (sigma_t = 0, clamp sdr_surface_eta); off in the paper set
+        terms["sdr_surface"] = zero
+        if w["sdr_surface"] != 0:
+            sig_s, _ = self._interpolate(pred, batch["idx"])
+            terms["sdr_surface"] = sdr.sdr_loss(torch.zeros_like(sig_s), sig_s, eta=L.sdr_surface_eta)
         # template volume samples: SDR, smoothness, volume
         need_jac = w["smooth"] != 0 or w["vol"] != 0
         if w["sdr"] != 0 or need_jac:
@@ -215,12 +231,7 @@ class StepLoss(nn.Module):
             disp = self.model.displacement(z, t)
             deformed = t + disp
             if w["sdr"] != 0:
-                knn = self.data.knn()
-                shapes = [self.data.shapes[int(i)] for i in batch["idx"]]
-                nb = knn.query(deformed, k=L.sdr_k, ids=batch["idx"].tolist())  # (B, N, k), no gradient
-                centres = torch.stack([s.volume_points[n] for s, n in zip(shapes, nb)])
-                values = torch.stack([s.volume_sdf[n] for s, n in zip(shapes, nb)])
-                sig_hat, info = sdr.rbf_interpolate(deformed, centres, values, kind=L.sdr_kernel, eps0=L.sdr_eps0)
+                sig_hat, info = self._interpolate(deformed, batch["idx"])
                 terms["sdr"] = sdr.sdr_loss(batch["t_volume_sdf"], sig_hat, eta=L.sdr_eta)
                 self.last_ill_conditioned = int(info.get("n_ill_conditioned", 0))
             else:
