@@ -1,0 +1,196 @@
+"""The map between two shapes through their deformed templates (paper §3.6, last step), and the outlier flag.
+
+For each source point x: its nearest point on the source's deformed template (template index j), the same
+template point j on the target's deformed template, then the nearest target point:
+
+    p2p_src_to_tgt[x] = NN_target( D_tgt(t_j) ),   j = NN_{D_src(T)}(x)
+
+Works for mesh-mesh, mesh-cloud and cloud-cloud pairs (only the points are used). A per-point confidence
+comes from how well the fitted source explains x: the distance from x to its nearest deformed-template point
+(relative to the shape's size). Points farther than ``outlier_threshold`` (default 0.04 of the source's
+normalisation scale, i.e. of the unit-sphere radius) are flagged as outliers: the fitted template does not
+explain them (clutter, outliers). None of the paper's baselines separates clutter; this goes beyond them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import InputError
+from .io import Shape
+
+
+@dataclass
+class MatchResult:
+    """p2p_src_to_tgt : (n_src,) int64, for each source point an index into the target points.
+    confidence : (n_src,) float in (0, 1]. outlier : (n_src,) bool. distance : (n_src,) float, source point to
+    its deformed template, in units of the source's normalisation scale."""
+
+    p2p_src_to_tgt: np.ndarray
+    confidence: np.ndarray
+    outlier: np.ndarray
+    distance: np.ndarray
+
+    def with_outliers_marked(self) -> np.ndarray:
+        """The map with -1 for flagged outliers."""
+        out = self.p2p_src_to_tgt.copy()
+        out[self.outlier] = -1
+        return out
+
+
+def map_through_templates(src_points: np.ndarray, src_template: np.ndarray, tgt_template: np.ndarray,
+                          tgt_points: np.ndarray, *, src_scale: float = 1.0,
+                          outlier_threshold: float = 0.04) -> MatchResult:
+    """The map from two deformed templates (same template indexing), each in its shape's frame.
+
+    Parameters
+    ----------
+    src_points : (n, 3) source points; src_template : (T, 3) template deformed onto the source;
+    tgt_template : (T, 3) template deformed onto the target; tgt_points : (m, 3) target points.
+    src_scale : the source's normalisation scale (distances are divided by it for confidence / outliers).
+    """
+    if src_template.shape != tgt_template.shape:
+        raise InputError("the two deformed templates must have the same points")
+    d, j = cKDTree(src_template).query(src_points, k=1, workers=-1)
+    _, p2p = cKDTree(tgt_points).query(tgt_template[j], k=1, workers=-1)
+    dist = d / max(src_scale, 1e-12)
+    conf = np.exp(-(dist / max(outlier_threshold, 1e-12)) ** 2)
+    return MatchResult(p2p_src_to_tgt=p2p.astype(np.int64), confidence=conf, outlier=dist > outlier_threshold,
+                       distance=dist)
+
+
+def match_fits(src: Shape, tgt: Shape, fit_src, fit_tgt, *, outlier_threshold: float = 0.04) -> MatchResult:
+    """The map from two :class:`~ifmatch.infer.FitResult` (computed once per shape, reusable across pairs)."""
+    return map_through_templates(np.asarray(src.vertices), fit_src.template_deformed, fit_tgt.template_deformed,
+                                 np.asarray(tgt.vertices), src_scale=fit_src.normalisation.scale,
+                                 outlier_threshold=outlier_threshold)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the shipped model and a ready matcher
+# ----------------------------------------------------------------------------------------------------------
+def default_checkpoint() -> Path:
+    """The checkpoint that ships with the package (see README, "The shipped model")."""
+    from .paths import ASSETS_DIR
+
+    p = ASSETS_DIR / "model_cpu.pt"
+    if not p.exists():
+        raise InputError(f"no shipped model at {p}; pass --checkpoint (train one with `ifmatch train`)")
+    return p
+
+
+def template_of(state: dict) -> dict:
+    """The preprocessed template stored inside a checkpoint (``extra['template']``)."""
+    tpl = state.get("extra", {}).get("template")
+    if tpl is None:
+        raise InputError("checkpoint has no template stored with it (train it with `ifmatch train`)")
+    return {k: np.asarray(v) for k, v in tpl.items()}
+
+
+class Matcher:
+    """Fits shapes with a checkpoint and maps pairs; fits are cached per shape.
+
+    ``Matcher(checkpoint).match(src, tgt)`` returns a :class:`MatchResult`; ``matcher(src, tgt)`` returns just
+    the map, with the same signature as the baselines in :mod:`ifmatch.baselines`.
+    """
+
+    def __init__(self, checkpoint: Path | None = None, *, overrides: list[str] | None = None,
+                 cache_dir: Path | None = None, dense_subdiv: int | None = None):
+        from .config import apply_overrides
+        from .infer import Fitter
+        from .train import load_model
+
+        self.checkpoint = Path(checkpoint) if checkpoint else default_checkpoint()
+        model, cfg, state = load_model(self.checkpoint)
+        cfg = apply_overrides(cfg, overrides or [])
+        self.cfg = cfg
+        template = template_of(state)
+        self.template = template
+        n_sub = cfg.infer.dense_template_subdiv if dense_subdiv is None else dense_subdiv
+        dense = dense_template_points(template["vertices"], template["faces"], n_sub)
+        ck = f"{self.checkpoint.resolve()}:{self.checkpoint.stat().st_size}:{self.checkpoint.stat().st_mtime_ns}"
+        self.fitter = Fitter(model, cfg, template, dense_template=dense, checkpoint_id=ck, cache_dir=cache_dir)
+
+    def fit(self, shape: Shape, seed: int = 0):
+        return self.fitter.fit(shape, seed=seed)
+
+    def match(self, src: Shape, tgt: Shape, *, seed: int = 0) -> tuple[MatchResult, dict]:
+        t = {}
+        t0 = time.perf_counter()
+        fs = self.fit(src, seed=seed)
+        t["fit_source"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ft = self.fit(tgt, seed=seed)
+        t["fit_target"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = match_fits(src, tgt, fs, ft, outlier_threshold=self.cfg.infer.outlier_threshold)
+        t["map"] = time.perf_counter() - t0
+        t["stages_source"] = fs.timings
+        t["stages_target"] = ft.timings
+        return res, t
+
+    def __call__(self, src: Shape, tgt: Shape, **kw) -> np.ndarray:
+        return self.match(src, tgt, **kw)[0].p2p_src_to_tgt
+
+
+def dense_template_points(vertices: np.ndarray, faces: np.ndarray, n_subdiv: int) -> np.ndarray:
+    """The template's vertices after ``n_subdiv`` midpoint subdivisions (a denser template for the map)."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    if n_subdiv <= 0:
+        return v
+    import trimesh
+
+    for _ in range(n_subdiv):
+        v, f = trimesh.remesh.subdivide(v, f)
+    return v
+
+
+# ----------------------------------------------------------------------------------------------------------
+def add_cli(sub) -> None:
+    p = sub.add_parser(
+        "match",
+        help="dense map between two shapes (meshes or point clouds)",
+        description="Fit both shapes with a trained model and write, for each source vertex/point in file "
+        "order, the 0-based index of the matched target vertex/point (-1 for flagged outliers).",
+    )
+    p.add_argument("source", type=Path, help="source mesh or point cloud (.ply .off .obj .stl .xyz .pts .npy)")
+    p.add_argument("target", type=Path, help="target mesh or point cloud")
+    p.add_argument("--out", required=True, type=Path, help="map file to write (one index per line)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (default: the shipped model)")
+    p.add_argument("--flag-outliers", action="store_true", help="write -1 for source points flagged as outliers")
+    p.add_argument("--render", type=Path, default=None, help="write a colour-transfer picture (PNG)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an inference setting, e.g. --set infer.rotation_search=true")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cli_match)
+
+
+def _cli_match(args: argparse.Namespace) -> int:
+    from .io import load_shape, save_map
+
+    t_all = time.perf_counter()
+    src = load_shape(args.source)
+    tgt = load_shape(args.target)
+    matcher = Matcher(args.checkpoint, overrides=args.overrides)
+    res, t = matcher.match(src, tgt, seed=args.seed)
+    p2p = res.with_outliers_marked() if args.flag_outliers else res.p2p_src_to_tgt
+    save_map(args.out, p2p)
+    for who in ("source", "target"):
+        st = t[f"stages_{who}"]
+        print(f"fit {who}: " + ", ".join(f"{k} {v:.2f} s" for k, v in st.items()) + f" (total {t['fit_' + who]:.2f} s)")
+    print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
+          + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
+    if args.render:
+        from .render import render_pair_colour_transfer
+
+        render_pair_colour_transfer(src.vertices, src.faces, tgt.vertices, tgt.faces, p2p, path=args.render)
+        print(f"wrote {args.render}")
+    print(f"total {time.perf_counter() - t_all:.2f} s")
+    return 0
+
