@@ -429,12 +429,14 @@ def _worker_init() -> None:
         pass
 
 
-def _worker(job: tuple[np.ndarray, np.ndarray, str, str, dict]) -> str:
-    v, f, out, key, params = job
+def _worker(job: tuple[str, str, dict]) -> str:
+    """Load, preprocess and save one mesh (the mesh is re-read here so that jobs stay small)."""
+    path, out, params = job
     from ifmatch.cache import atomic_save_npz
 
+    v, f = check_mesh(*_load_mesh(path), path)
     data = preprocess_mesh(v, f, **params)
-    atomic_save_npz(out, **data, cache_key=key)
+    atomic_save_npz(out, **data, cache_key=_key(v, f, params))
     return out
 
 
@@ -508,7 +510,7 @@ def preprocess_many(
                 continue
             except CacheError as exc:
                 warnings.warn(f"{exc}; rebuilding", CacheWarning, stacklevel=2)
-        jobs.append((v, f, str(out), key, params))
+        jobs.append((str(p), str(out), params))
     bar = tqdm(total=len(paths), initial=len(paths) - len(jobs), desc="preprocess", unit="shape",
                disable=not progress)
     failures: list[str] = []
@@ -518,7 +520,7 @@ def preprocess_many(
                 try:
                     _worker(job)
                 except IfmatchError as exc:
-                    failures.append(f"{job[2]}: {exc}")
+                    failures.append(f"{job[0]}: {exc}")
                 bar.update(1)
         else:
             import multiprocessing as mp
@@ -532,7 +534,7 @@ def preprocess_many(
                     try:
                         fut.result()
                     except IfmatchError as exc:
-                        failures.append(f"{futures[fut][2]}: {exc}")
+                        failures.append(f"{futures[fut][0]}: {exc}")
                     bar.update(1)
     finally:
         bar.close()

@@ -264,3 +264,21 @@ def test_cli(tmp_path, body, sphere, capsys):
         args.func(args)
     with pytest.raises(SystemExit):
         _parse(["preprocess", str(src), "--out", str(out), "--sdf-method", "scan"])
+
+
+def test_preprocess_many_reports_failures_after_finishing_others(tmp_path, body, sphere, monkeypatch):
+    import ifmatch.sampling as sampling
+
+    src = _write_meshes(tmp_path, body, sphere)
+    real = sampling.preprocess_mesh
+
+    def flaky(v, f, **kw):
+        if len(v) == len(body[0]):
+            raise InputError("simulated bad mesh")
+        return real(v, f, **kw)
+
+    monkeypatch.setattr(sampling, "preprocess_mesh", flaky)
+    with pytest.raises(InputError, match="1 of 2 meshes failed.*a.ply.*simulated"):
+        preprocess_many(sorted(src.glob("*.ply")), tmp_path / "o", workers=1, n_surface=10, n_volume=50,
+                        progress=False)
+    assert sorted(os.listdir(tmp_path / "o")) == ["b.npz"]
