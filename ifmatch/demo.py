@@ -1,0 +1,134 @@
+"""``ifmatch demo``: the main job on built-in defaults (the README's first command).
+
+1. Makes two held-out anny bodies (seed 1000, full 13,348-vertex topology: not the training topology, and
+   not the training seed), and corrupts the source with a benchmark variant (default: noisy point cloud).
+2. Matches the corrupted source to the clean target with the shipped model (``ifmatch/assets/model_cpu.pt``)
+   or ``--checkpoint``. Without either, it trains a small stand-in model with the package's own command
+   (quick preset, about a minute) and says so loudly: its numbers are not the shipped model's.
+3. Writes the colour-transfer picture, the variants gallery and the map, and prints the mean geodesic error
+   (Princeton protocol, x 100) of ifmatch and of the Euclidean nearest-neighbour baseline on the same pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+
+def _stand_in_checkpoint(out: Path, seed: int) -> Path:
+    from .config import apply_overrides, get_preset
+    from .humans import make_humans
+    from .train import load_training_set, train
+
+    ckpt = out / "stand_in_model" / "last.pt"
+    if ckpt.exists():
+        return ckpt
+    data = out / "stand_in_data"
+    make_humans(data, n_train=24, n_test=1, seed=seed, topology="notoes_collapse10pc", progress=True)
+    cfg = apply_overrides(get_preset("quick"), ["train.max_steps=300", "train.max_minutes=3"])
+    ts = load_training_set(data, cfg, workers=1)
+    train(cfg, ts, ckpt.parent)
+    return ckpt
+
+
+def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy_cloud", seed: int = 1000,
+             topology: str = "anny-noeyes-notongue", n_eval: int = 1000) -> dict:
+    """Run the demo; returns the printed summary as a dict (also written to ``out/summary.json``)."""
+    from . import baselines, corrupt, geodesics, metrics
+    from .humans import make_humans
+    from .io import Shape, load_mesh, save_cloud, save_map
+    from .match import Matcher, default_checkpoint
+    from .render import gallery_of_variants, render_pair_colour_transfer
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    label = "shipped model"
+    if checkpoint is None:
+        try:
+            checkpoint = default_checkpoint()
+        except InputError:
+            print("NOTE: no shipped model in this checkout; training a small STAND-IN model (quick preset). "
+                  "Its errors are NOT those of the shipped model.")
+            checkpoint = _stand_in_checkpoint(out, seed=7)
+            label = "stand-in quick model (trained by the demo)"
+    else:
+        label = f"checkpoint {checkpoint}"
+    bodies = out / "bodies"
+    if not (bodies / "split.json").exists():
+        make_humans(bodies, n_train=1, n_test=2, seed=seed, topology=topology, progress=True)
+    names = json.loads((bodies / "split.json").read_text())["test"]
+    src_clean = load_mesh(bodies / "meshes" / f"{names[0]}.ply")
+    tgt = load_mesh(bodies / "meshes" / f"{names[1]}.ply")
+    v = corrupt.make_variant(variant, src_clean.vertices, src_clean.faces, seed)
+    src = Shape(vertices=v.points, faces=v.faces, name=f"{names[0]}-{variant}")
+    if v.faces is None:
+        save_cloud(out / f"source_{variant}.ply", v.points)
+    t_data = time.perf_counter() - t0
+
+    matcher = Matcher(checkpoint)
+    res, timings = matcher.match(src, tgt, seed=0)
+    p2p = res.p2p_src_to_tgt
+    save_map(out / "map_source_to_target.txt", p2p)
+    p2p_eucl = baselines.euclidean_nn(src, tgt)
+
+    # error on n_eval random evaluable source points (geodesic rows cost ~10 ms each on 13k vertices)
+    rng = np.random.default_rng(0)
+    ok = np.flatnonzero(v.gt >= 0)
+    pick = rng.choice(ok, size=min(n_eval, len(ok)), replace=False)
+    geo = geodesics.GeodesicDistances(tgt.vertices, tgt.faces)
+    errs = {}
+    for name, m in (("ifmatch", p2p), ("euclidean_nn", p2p_eucl)):
+        r = metrics.geodesic_error(m[pick], v.gt[pick], geo)
+        errs[name] = float(r.mean_x100)
+    render_pair_colour_transfer(src.vertices, src.faces, tgt.vertices, tgt.faces, p2p,
+                                path=out / "colour_transfer.png")
+    render_pair_colour_transfer(src.vertices, src.faces, tgt.vertices, tgt.faces, p2p_eucl,
+                                path=out / "colour_transfer_euclidean.png")
+    gallery_of_variants(src_clean.vertices, src_clean.faces, out / "variants_gallery.png", seed)
+    summary = {
+        "model": label,
+        "pair": [names[0], names[1]],
+        "variant": variant,
+        "n_source_points": int(len(src.vertices)),
+        "n_eval_points": int(len(pick)),
+        "geodesic_error_x100": errs,
+        "seconds": {"data": round(t_data, 2), "fit_source": round(timings["fit_source"], 2),
+                    "fit_target": round(timings["fit_target"], 2), "map": round(timings["map"], 3),
+                    "total": round(time.perf_counter() - t0, 2)},
+        "files": sorted(p.name for p in out.glob("*.png")) + ["map_source_to_target.txt"],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def add_cli(sub) -> None:
+    p = sub.add_parser("demo", help="make two held-out bodies, match a corrupted pair, write the picture",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="model (default: the shipped model)")
+    p.add_argument("--variant", default="noisy_cloud", help="corruption of the source (see `ifmatch data variants`)")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the held-out bodies and the corruption")
+    p.add_argument("--topology", default="anny-noeyes-notongue", help="anny topology of the demo bodies")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: argparse.Namespace) -> int:
+    from .corrupt import VARIANTS
+
+    if args.variant not in VARIANTS:
+        raise InputError(f"unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}")
+    s = run_demo(args.out, checkpoint=args.checkpoint, variant=args.variant, seed=args.seed, topology=args.topology)
+    print(f"model: {s['model']}")
+    print(f"pair: {s['pair'][0]} ({s['variant']}, {s['n_source_points']} points) -> {s['pair'][1]} (clean mesh)")
+    for k, v in s["geodesic_error_x100"].items():
+        print(f"mean geodesic error x100 ({s['n_eval_points']} source points), {k}: {v:.2f}")
+    print("seconds: " + ", ".join(f"{k} {v}" for k, v in s["seconds"].items()))
+    print(f"wrote {args.out}/colour_transfer.png, variants_gallery.png, map_source_to_target.txt, summary.json")
+    return 0
