@@ -148,8 +148,13 @@ def _camera(pl: Any, P: np.ndarray, camera: str | Sequence[float], frame: np.nda
     direction = np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
     radius = max(float(np.linalg.norm(R - centre, axis=1).max()), 1e-9)
     up = (0.0, 1.0, 0.0) if abs(el) < 89.5 else (0.0, 0.0, -1.0)
-    # fit the bounding sphere into the (30 degree) view angle; what lies outside a given frame is cut off
-    dist = 1.05 * radius / np.sin(np.radians(pl.camera.view_angle) / 2.0)
+    # fit the bounding sphere into the (30 degree, vertical) view angle, or into the horizontal one when the
+    # window is narrower than tall (portrait tiles cut off spread arms otherwise); what lies outside a given
+    # frame is cut off
+    half_v = np.radians(pl.camera.view_angle) / 2.0
+    w, h = pl.window_size
+    half = min(half_v, float(np.arctan(np.tan(half_v) * w / max(h, 1))))
+    dist = 1.05 * radius / np.sin(half)
     pl.camera_position = [tuple(centre + dist * direction), tuple(centre), up]
     pl.reset_camera_clipping_range()
 
