@@ -27,6 +27,10 @@ from typing import Any
 __all__ = ["Benchmark", "BENCHMARKS", "machine_info", "bench_preprocess", "main"]
 
 PREPROCESS_TARGET_S = 3.0  # seconds per full-size shape on 2 cores
+TRAIN_TARGET_FLOP_RATIO = 0.35  # achieved step rate / plain torch.bmm rate
+TRAIN_TARGET_RSS_GB = 6.0
+INFER_TARGET_S = 20.0  # seconds per 13k-vertex shape on 2 cores
+GEODESIC_TARGET_S = 2.0  # seconds per evaluated pair once the target's distances exist
 
 
 @dataclass(frozen=True)
@@ -151,11 +155,325 @@ def bench_preprocess(args: argparse.Namespace) -> dict[str, Any]:
     return record
 
 
+# ----------------------------------------------------------------------------------------------------------
+# common helpers
+# ----------------------------------------------------------------------------------------------------------
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(float(v), 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def _peak_rss_gb() -> float:
+    """Peak resident set size of this process (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, KiB on Linux)."""
+    import resource
+
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if sys.platform == "darwin":  # bytes there
+        kb /= 1024
+    return float(kb) / 1024 ** 2
+
+
+def _sync(device: str) -> None:
+    if str(device).startswith("cuda"):
+        import torch
+
+        torch.cuda.synchronize()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# train: FLOP model of one step
+# ----------------------------------------------------------------------------------------------------------
+# Multipliers of a network's forward matmul FLOPs for each way a point set goes through it in one training
+# step (autograd; elementwise work is not counted):
+#   "plain"    forward (1) + backward to the weights and the inputs (2)                                 = 3
+#   "gradient" forward (1) + the spatial gradient kept in the graph (one input-VJP pass, 1) + backward of
+#              the forward graph (2) + double backward of the gradient graph (2: the gradient pass's
+#              matmuls by W^T get a gradient for their input and for W)                                   = 6
+#   "jacobian" forward (1) + three input-VJP passes, one per output component (3) + backward of the
+#              forward graph (2) + double backward of the three gradient graphs (3 x 2)                  = 12
+PASS_MULTIPLIER = {"plain": 3, "gradient": 6, "jacobian": 12}
+
+
+def mlp_forward_flops(layer_shapes) -> int:
+    """Forward matmul FLOPs of one point through an MLP: ``sum 2 * in * out`` over its ``(out, in)`` layers."""
+    return int(sum(2 * int(o) * int(i) for o, i in layer_shapes))
+
+
+def hyper_head_flops(latent_dim: int, hidden: int, n_hidden_layers: int, out_numel: int) -> int:
+    """Forward matmul FLOPs of one hypernetwork head for one latent: ``latent -> hidden (-> hidden)* -> numel``."""
+    return 2 * (latent_dim * hidden + n_hidden_layers * hidden * hidden + hidden * out_numel)
+
+
+def train_step_flops(cfg, batch_size: int | None = None) -> dict[str, Any]:
+    """FLOPs of one training step of ``StepLoss`` + ``backward`` as :mod:`ifmatch.train` runs it.
+
+    Counted from the layer sizes only: matmul FLOPs (``2 * in * out`` per point per linear layer) of SDFNet and
+    DeFieldNet on every point set of the step, times the pass multiplier of :data:`PASS_MULTIPLIER`:
+
+    - SDFNet on ``n_sdf_surface + n_sdf_volume`` points per shape, with the eikonal/normal gradient ("gradient");
+    - DeFieldNet on ``n_surface`` template surface points (L_surf, "plain");
+    - DeFieldNet on ``n_sdr`` template volume points (L_SDR, and the Jacobian for L_smooth / L_vol:
+      "jacobian"; "plain" when both Jacobian weights are 0);
+    - the hypernetwork heads (one per weight and per bias tensor of each target net), forward + backward (x3),
+      once per call: Hyper-S once, Hyper-D once per DeFieldNet point set (``StepLoss`` calls it twice).
+
+    Not counted: elementwise work (sines, ReLUs, dropout, losses), the RBF interpolation of L_SDR (K x K
+    float64 solves per point), k-d tree queries and Adam. Those are what keeps a step from the matmul rate.
+
+    Returns
+    -------
+    dict with ``total`` and a per-part breakdown (all in FLOPs, ints), and the per-point forward FLOPs.
+    """
+    from ifmatch.nets import mlp_layer_shapes
+    from ifmatch.train import loss_weights
+
+    m, d = cfg.model, cfg.data
+    B = int(batch_size or cfg.train.batch_size)
+    w = loss_weights(cfg.loss)
+    sdf_shapes = mlp_layer_shapes(3, m.sdf_hidden, m.sdf_layers, 1)
+    def_shapes = mlp_layer_shapes(3, m.def_hidden, m.def_layers, 3)
+    f_sdf, f_def = mlp_forward_flops(sdf_shapes), mlp_forward_flops(def_shapes)
+
+    def heads(shapes) -> int:
+        return sum(hyper_head_flops(m.latent_dim, m.hyper_hidden, m.hyper_layers, o * i)
+                   + hyper_head_flops(m.latent_dim, m.hyper_hidden, m.hyper_layers, o) for o, i in shapes)
+
+    out: dict[str, Any] = {"sdfnet_forward_per_point": f_sdf, "defieldnet_forward_per_point": f_def}
+    use_sdf = getattr(m, "use_sdfnet", True) and any(
+        w[k] != 0 for k in ("sdf_value", "sdf_offsurface", "sdf_normal", "sdf_eikonal"))
+    n_sdf = d.n_sdf_surface + d.n_sdf_volume
+    out["sdfnet"] = B * n_sdf * f_sdf * PASS_MULTIPLIER["gradient"] if use_sdf else 0
+    hyper_d_calls = 0
+    out["defieldnet_surface"] = 0
+    if w["surf"] != 0 or w["sdr_surface"] != 0:
+        out["defieldnet_surface"] = B * d.n_surface * f_def * PASS_MULTIPLIER["plain"]
+        hyper_d_calls += 1
+    need_jac = w["smooth"] != 0 or w["vol"] != 0
+    out["defieldnet_volume"] = 0
+    if w["sdr"] != 0 or need_jac:
+        out["defieldnet_volume"] = B * d.n_sdr * f_def * PASS_MULTIPLIER["jacobian" if need_jac else "plain"]
+        hyper_d_calls += 1
+    out["hyper_s"] = B * heads(sdf_shapes) * PASS_MULTIPLIER["plain"] if use_sdf else 0
+    out["hyper_d"] = B * heads(def_shapes) * PASS_MULTIPLIER["plain"] * hyper_d_calls
+    out["hyper_d_calls"] = hyper_d_calls
+    out["points_per_step"] = B * ((n_sdf if use_sdf else 0) + (d.n_surface if out["defieldnet_surface"] else 0)
+                                  + (d.n_sdr if out["defieldnet_volume"] else 0))
+    out["total"] = int(sum(out[k] for k in ("sdfnet", "defieldnet_surface", "defieldnet_volume", "hyper_s",
+                                             "hyper_d")))
+    return out
+
+
+class BmmReference:
+    """Rate (GFLOP/s) of plain ``torch.bmm`` (B, N, H) @ (B, H, H), the reference of ``flop_ratio``.
+
+    The shapes are those of DeFieldNet's hidden layers in the step (B shapes, N points, width H): what the
+    step's matmuls would reach without autograd, elementwise work or data handling. :meth:`time` runs about
+    ``flops`` FLOPs of it and records the rate; the benchmark calls it after every timed step, so the step
+    and its reference see the same machine load, and uses the median rate.
+    """
+
+    def __init__(self, batch: int, n: int, hidden: int, device: str = "cpu"):
+        import torch
+
+        self.device = device
+        self.shape = [int(batch), int(n), int(hidden), int(hidden)]
+        self.a = torch.randn(batch, n, hidden, device=device)
+        self.b = torch.randn(batch, hidden, hidden, device=device)
+        self.c = torch.empty(batch, n, hidden, device=device)
+        self.per_call = 2.0 * batch * n * hidden * hidden
+        self.rates: list[float] = []
+        torch.bmm(self.a, self.b, out=self.c)  # warm up
+
+    def time(self, flops: float) -> float:
+        import torch
+
+        calls = max(1, int(round(flops / self.per_call)))
+        _sync(self.device)
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            torch.bmm(self.a, self.b, out=self.c)
+        _sync(self.device)
+        rate = calls * self.per_call / (time.perf_counter() - t0) / 1e9
+        self.rates.append(rate)
+        return rate
+
+    @property
+    def gflops(self) -> float:
+        return float(statistics.median(self.rates))
+
+
+def fake_training_set(cfg, n_shapes: int, *, n_template_vertices: int = 1229, seed: int = 0):
+    """A :class:`ifmatch.train.TrainingSet` of synthetic samples with the preset's preprocessing sizes.
+
+    Every "shape" is a sphere of radius 0.5 (surface samples on it with their normals, volume samples around it
+    with their exact signed distance |p| - 0.5, the template's topology): the networks and the RBF
+    interpolation see data of the right sizes and a valid SDF; the geometry does not change a step's cost.
+    The template has ``n_template_vertices`` vertices on the sphere and ``2 V - 4`` random faces (a closed
+    mesh's count: 1229 vertices / 2454 faces is the cpu preset's ``notoes_collapse10pc``).
+    """
+    import numpy as np
+
+    from ifmatch.train import TrainingSet
+
+    rng = np.random.default_rng(seed)
+    d = cfg.data
+    V, F = int(n_template_vertices), 2 * int(n_template_vertices) - 4
+
+    def sphere(n):
+        p = rng.normal(size=(n, 3))
+        return (p / np.linalg.norm(p, axis=1, keepdims=True)).astype(np.float32)
+
+    def samples(faces):
+        n = sphere(d.n_surface_pre)
+        vol = sphere(d.n_volume_pre) * 0.5 + rng.normal(scale=d.near_std_wide, size=(d.n_volume_pre, 3))
+        vol = vol.astype(np.float32)
+        bary = rng.dirichlet(np.ones(3), size=d.n_surface_pre)
+        return {
+            "vertices": sphere(V) * 0.5, "faces": faces,
+            "surface_points": n * 0.5, "surface_normals": n,
+            "surface_face_ids": rng.integers(0, F, d.n_surface_pre), "surface_barycentric": bary,
+            "volume_points": vol, "volume_sdf": (np.linalg.norm(vol, axis=1) - 0.5).astype(np.float32),
+        }
+
+    faces = rng.integers(0, V, size=(F, 3)).astype(np.int64)
+    template = samples(faces)
+    shapes = [(f"fake_{i:03d}", samples(faces)) for i in range(n_shapes)]
+    return TrainingSet(template, shapes)
+
+
+def _bench_train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="cpu", help="config preset: quick | cpu | paper (default cpu)")
+    p.add_argument("--steps", type=int, default=None, help="timed steps (default 6; tiny 2)")
+    p.add_argument("--warmup", type=int, default=None, help="untimed warm-up steps (default 2; tiny 1)")
+    p.add_argument("--batch-size", type=int, default=None, help="override the preset's batch size")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. --set loss.vol=0 (repeatable)")
+
+
+def bench_train(args: argparse.Namespace) -> dict[str, Any]:
+    """Seconds per training step of a preset on synthetic data, its achieved matmul rate and peak memory.
+
+    Runs what :func:`ifmatch.train.train` runs per step (``make_batch``, ``StepLoss``, ``total_loss``,
+    ``backward``, Adam) on a :func:`fake_training_set` of ``batch_size`` shapes with the preset's sizes and a
+    model whose latent table has the preset's ``n_train`` rows. ``gflops`` = :func:`train_step_flops` /
+    ``seconds_per_step``; ``flop_ratio`` = that over :func:`bmm_reference_gflops` timed in the same run.
+    """
+    import numpy as np
+    import torch
+
+    from ifmatch.config import apply_overrides, get_preset
+    from ifmatch.losses import total_loss
+    from ifmatch.model import IFMatchModel
+    from ifmatch.train import StepLoss, loss_weights, make_batch
+
+    tiny = bool(args.tiny)
+    preset = "quick" if tiny and args.preset == "cpu" else args.preset
+    cfg = apply_overrides(get_preset(preset), args.overrides)
+    if args.batch_size:
+        from dataclasses import replace
+
+        cfg = replace(cfg, train=replace(cfg.train, batch_size=int(args.batch_size)))
+    steps = args.steps if args.steps is not None else (2 if tiny else 6)
+    warmup = args.warmup if args.warmup is not None else (1 if tiny else 2)
+    device = args.device
+    threads = args.threads or cfg.train.num_threads
+    if threads:
+        torch.set_num_threads(int(threads))
+    B = cfg.train.batch_size
+    torch.manual_seed(0)
+    load_before = _loadavg()
+    t0 = time.perf_counter()
+    data = fake_training_set(cfg, n_shapes=B, n_template_vertices=1229)
+    data.knn()  # k-d trees are built once per training run, not per step
+    setup_s = time.perf_counter() - t0
+    model = IFMatchModel(cfg.model, cfg.data.n_train).to(device)
+    params = [p for n, p in model.named_parameters() if not n.startswith("latents")]
+    opt = torch.optim.Adam([{"params": params, "lr": cfg.train.lr},
+                            {"params": model.latents.parameters(), "lr": cfg.train.lr_latent or cfg.train.lr}])
+    step_loss = StepLoss(model, cfg, data)
+    weights = loss_weights(cfg.loss)
+    model.train()
+    rng = np.random.default_rng(0)
+    phases = {"batch": [], "forward": [], "backward": [], "optimizer": []}
+    fl = train_step_flops(cfg)
+    ref = BmmReference(B, cfg.data.n_sdr, cfg.model.def_hidden, device=device)
+    totals, cpu_totals, ref_rates = [], [], []
+    for it in range(warmup + steps):
+        # batch["idx"] picks latents *and* training shapes (k-d trees, samples): the B fake shapes in turn.
+        # Adam still updates the whole latent table of n_train rows, as in training.
+        idx = rng.permutation(B)
+        _sync(device)
+        c0, ta = time.process_time(), time.perf_counter()
+        batch = make_batch(data, idx, cfg, np.random.default_rng([0, it]))
+        batch = {k: v.to(device) for k, v in batch.items()}
+        _sync(device)
+        tb = time.perf_counter()
+        terms = step_loss(batch)
+        total, _ = total_loss(terms, weights)
+        _sync(device)
+        tc = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        _sync(device)
+        td = time.perf_counter()
+        opt.step()
+        _sync(device)
+        te, c1 = time.perf_counter(), time.process_time()
+        msg = ""
+        if it >= warmup:
+            for k, v in zip(phases, (tb - ta, tc - tb, td - tc, te - td)):
+                phases[k].append(v)
+            totals.append(te - ta)
+            cpu_totals.append(c1 - c0)
+            r = ref.time(fl["total"] / 4)  # a quarter of the step's FLOPs: the rate, not the time, matters
+            ref_rates.append(r)
+            msg = f"; bmm reference {r:.1f} GFLOP/s"
+        print(f"step {it}{' (warm-up)' if it < warmup else ''}: {te - ta:.3f} s "
+              f"(batch {tb - ta:.3f}, forward {tc - tb:.3f}, backward {td - tc:.3f}, adam {te - td:.3f}); "
+              f"loss {float(total.detach()):.4g}{msg}", flush=True)
+    sps = float(statistics.median(totals))
+    achieved = fl["total"] / sps / 1e9
+    per_step_ratio = [fl["total"] / t / 1e9 / r for t, r in zip(totals, ref_rates)]
+    rec: dict[str, Any] = {
+        "benchmark": "train", "tiny": tiny, "preset": cfg.name, "device": device, "batch_size": B,
+        "steps_timed": steps, "warmup_steps": warmup,
+        "seconds_per_step": sps, "seconds_per_step_runs": [round(t, 4) for t in totals],
+        "phase_seconds": {k: float(statistics.median(v)) for k, v in phases.items()},
+        "points_per_step": fl["points_per_step"],
+        "points_per_second": fl["points_per_step"] / sps,
+        "flops_per_step": fl["total"], "flops_breakdown": {k: v for k, v in fl.items() if k != "total"},
+        "cpu_seconds_per_step": float(statistics.median(cpu_totals)),
+        "gflops": achieved, "bmm_reference_gflops": ref.gflops, "bmm_reference_shape": ref.shape,
+        "flop_ratio": achieved / ref.gflops, "flop_ratio_per_step": [round(v, 3) for v in per_step_ratio],
+        "target_flop_ratio": TRAIN_TARGET_FLOP_RATIO,
+        "peak_rss_gb": _peak_rss_gb(), "target_peak_rss_gb": TRAIN_TARGET_RSS_GB,
+        "meets_targets": None if tiny else bool(achieved / ref.gflops >= TRAIN_TARGET_FLOP_RATIO
+                                                and _peak_rss_gb() <= TRAIN_TARGET_RSS_GB),
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        "setup_seconds": setup_s, "data": "fake_training_set: synthetic spheres with the preset's sizes",
+        "loadavg_before": load_before, "loadavg": _loadavg(),
+        "allocator": "jemalloc" if "jemalloc" in os.environ.get("LD_PRELOAD", "") else "default (glibc)",
+    }
+    if device.startswith("cuda"):
+        rec["cuda_max_memory_gb"] = torch.cuda.max_memory_allocated() / 1024 ** 3
+        rec["cuda_device"] = torch.cuda.get_device_name()
+    return rec
+
+
 BENCHMARKS: dict[str, Benchmark] = {
     "preprocess": Benchmark(
         help="seconds per full-size shape (20k surface + 400k volume, exact SDF) and bodies per second",
         run=bench_preprocess,
         add_arguments=_bench_preprocess_args,
+    ),
+    "train": Benchmark(
+        help="seconds per training step of a preset (synthetic data), achieved GFLOP/s vs torch.bmm, peak RSS",
+        run=bench_train,
+        add_arguments=_bench_train_args,
     ),
 }
 
