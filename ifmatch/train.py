@@ -400,6 +400,8 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progre
         save_config(out_dir / "config.json", cfg)
         if step == 0 and (out_dir / "log.jsonl").exists():
             (out_dir / "log.jsonl").unlink()
+        elif step > 0:
+            _truncate_log(out_dir / "log.jsonl", step)
     step_loss: nn.Module = StepLoss(model, cfg, data)
     if world > 1:
         step_loss = nn.parallel.DistributedDataParallel(step_loss, find_unused_parameters=True)
@@ -432,6 +434,8 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progre
         total, weighted = total_loss(terms, weights)
         optimizer.zero_grad(set_to_none=True)
         total.backward()
+        if T.grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), T.grad_clip)
         optimizer.step()
         step += 1
         last_terms = {k_: float(v.detach()) for k_, v in terms.items()}
@@ -456,6 +460,28 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progre
     if started_dist:
         dist.destroy_process_group()
     return {"steps": step, "seconds": time.time() - t0, "stopped": stopped, "last": last_terms, "rank": rank, "world": world}
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop the log rows after ``step`` (written by a run killed after its last checkpoint), atomically.
+
+    Without this a resumed run appends those steps a second time.
+    """
+    if not path.exists():
+        return
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    keep = []
+    for line in lines:
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:  # a row cut short by the kill
+            continue
+        if int(row.get("step", 0)) <= step:
+            keep.append(line)
+    if len(keep) != len(lines):
+        from .cache import atomic_write
+
+        atomic_write(path, lambda fh: fh.write("".join(x + "\n" for x in keep).encode()))
 
 
 def read_log(path: Path) -> list[dict]:

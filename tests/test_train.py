@@ -1,0 +1,330 @@
+"""Tests for ifmatch.train: the loss falls, determinism, checkpoints, resume (in process and after SIGKILL),
+DDP on two CPU processes, ablation switches and CLI errors. Tiny anny data, quick preset."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from _fixtures import QUICK_STEPS, humans_dir, quick_cfg, quick_run, subprocess_env, train_set  # noqa: F401
+from ifmatch import __version__, cli
+from ifmatch import train as T
+from ifmatch.errors import CheckpointError
+from ifmatch.model import IFMatchModel
+
+TERMS = ("sdf_value", "sdf_offsurface", "sdf_normal", "sdf_eikonal", "surf", "sdr_surface", "sdr", "smooth",
+         "vol", "latent", "total")
+
+
+def _losses(rows):
+    """The logged loss values of each row (everything but the wall time)."""
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
+
+
+def _short_run(data, out, *overrides, steps=3):
+    cfg = quick_cfg(f"train.max_steps={steps}", "train.log_every=1", *overrides)
+    T.train(cfg, data, out, progress=False)
+    return T.read_log(out / "log.jsonl")
+
+
+def _steps_of(rows):
+    return [r["step"] for r in rows]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the loss falls, determinism
+# ----------------------------------------------------------------------------------------------------------
+def test_quick_loss_falls(quick_run):
+    rows = quick_run["rows"]
+    assert _steps_of(rows) == list(range(1, QUICK_STEPS + 1))
+    for k in ("total", "surf"):
+        v = np.array([r[k] for r in rows])
+        assert np.isfinite(v).all()
+        first, last = v[:10].mean(), v[-10:].mean()
+        assert last < 0.8 * first, f"{k}: first 10 mean {first:.4g}, last 10 mean {last:.4g}"
+    assert quick_run["summary"]["steps"] == QUICK_STEPS
+    for name in ("last.pt", "config.json", "log.jsonl", "loss_curves.png"):
+        assert (quick_run["dir"] / name).stat().st_size > 0
+
+
+def test_same_seed_same_losses(train_set, quick_run, tmp_path):
+    # The session run is the same config with a larger max_steps, which must not change the first steps.
+    rows = _short_run(train_set, tmp_path / "a", steps=5)
+    assert _losses(rows) == _losses(quick_run["rows"][:5])
+    other = _short_run(train_set, tmp_path / "b", "train.seed=1", steps=2)
+    assert other[0]["total"] != rows[0]["total"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# checkpoints
+# ----------------------------------------------------------------------------------------------------------
+def _tiny_model(cfg, n):
+    torch.manual_seed(3)
+    return IFMatchModel(cfg.model, n)
+
+
+def test_checkpoint_atomic_when_save_crashes(quick_run, train_set, tmp_path, monkeypatch):
+    ckpt = tmp_path / "last.pt"
+    shutil.copy(quick_run["ckpt"], ckpt)
+    before = ckpt.read_bytes()
+    cfg = quick_run["cfg"]
+
+    def crashing_save(obj, fh, *a, **k):
+        fh.write(b"half a checkpoint")
+        raise OSError("disk full (simulated)")
+
+    monkeypatch.setattr(torch, "save", crashing_save)
+    with pytest.raises(OSError, match="simulated"):
+        T.save_checkpoint(ckpt, _tiny_model(cfg, len(train_set)), None, cfg, 1, train_set)
+    assert ckpt.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt"]
+
+
+def test_checkpoint_roundtrip_and_config_beside_it(quick_run, train_set, tmp_path):
+    assert json.loads((quick_run["dir"] / "config.json").read_text())["train"]["max_steps"] == QUICK_STEPS
+    cfg = quick_run["cfg"]
+    model = _tiny_model(cfg, len(train_set)).eval()
+    T.save_checkpoint(tmp_path / "m.pt", model, None, cfg, 7, train_set)
+    loaded, cfg2, state = T.load_model(tmp_path / "m.pt")
+    assert cfg2 == cfg and state["step"] == 7 and state["train_names"] == train_set.names
+    assert not loaded.training
+    np.testing.assert_array_equal(state["extra"]["template"]["faces"], train_set.template["faces"])
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 50, 3, generator=g) * 2 - 1
+    z = model.latents.weight[:2].detach()
+    with torch.no_grad():
+        assert torch.equal(loaded.sdf(z, x), model.sdf(z, x))
+        assert torch.equal(loaded.deform(z, x), model.deform(z, x))
+        assert torch.equal(loaded.latents.weight, model.latents.weight)
+
+
+def test_resume_with_changed_config_or_data_fails(quick_run, train_set, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(quick_run["dir"], run)
+    cfg_text = (run / "config.json").read_text()
+    changed = quick_cfg(f"train.max_steps={QUICK_STEPS}", "train.log_every=1", "loss.surf=400")
+    with pytest.raises(CheckpointError, match="another config"):
+        T.train(changed, train_set, run, resume=True, progress=False)
+    assert (run / "config.json").read_text() == cfg_text  # the refused resume did not overwrite it
+    fewer = T.TrainingSet(train_set.template, [(s.name, _pre(train_set, i)) for i, s in
+                                              enumerate(train_set.shapes[:-1])])
+    with pytest.raises(CheckpointError, match="other data"):
+        T.train(quick_run["cfg"], fewer, run, resume=True, progress=False)
+
+
+def _pre(data, i):
+    """A TrainingSet input dict rebuilt from a loaded shape (vertices only matter through surface_targets)."""
+    s = data.shapes[i]
+    tv = np.asarray(data.template["vertices"])
+    return {"vertices": tv, "faces": data.template["faces"], "surface_points": s.surface_points.numpy(),
+            "surface_normals": s.surface_normals.numpy(), "volume_points": s.volume_points.numpy(),
+            "volume_sdf": s.volume_sdf.numpy()}
+
+
+def test_checkpoint_of_other_version_fails_clearly(quick_run, tmp_path):
+    state = torch.load(quick_run["ckpt"], map_location="cpu", weights_only=False)
+    state["ifmatch_version"] = "0.0.0-other"
+    torch.save(state, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError) as e:
+        T.load_model(tmp_path / "old.pt")
+    msg = str(e.value)
+    assert "0.0.0-other" in msg and __version__ in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.02, 0.0])
+def test_truncated_checkpoint_is_a_checkpoint_error(quick_run, tmp_path, keep):
+    data = quick_run["ckpt"].read_bytes()
+    bad = tmp_path / "cut.pt"
+    bad.write_bytes(data[: int(len(data) * keep)])
+    with pytest.raises(CheckpointError, match="unreadable or corrupt|not an ifmatch"):
+        T.read_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="not found"):
+        T.read_checkpoint(tmp_path / "missing.pt")
+
+
+def test_foreign_pickle_is_not_a_checkpoint(tmp_path):
+    torch.save({"model": {}}, tmp_path / "x.pt")
+    with pytest.raises(CheckpointError, match="not an ifmatch checkpoint"):
+        T.read_checkpoint(tmp_path / "x.pt")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# resume
+# ----------------------------------------------------------------------------------------------------------
+class _Killed(Exception):
+    pass
+
+
+def test_resume_in_process_continues_exactly(quick_run, train_set, tmp_path, monkeypatch):
+    """A run dies after step 13 (checkpoint at 10, log rows up to 13); resume gives steps 1..20 once each,
+    and the losses of the uninterrupted run (the session run: same seed, same per-step draws)."""
+    cfg = quick_cfg("train.max_steps=20", "train.log_every=1", "train.checkpoint_every=10")
+    run = tmp_path / "run"
+    real = T.make_batch
+    calls = {"n": 0}
+
+    def dying(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 14:
+            raise _Killed
+        return real(*a, **k)
+
+    monkeypatch.setattr(T, "make_batch", dying)
+    with pytest.raises(_Killed):
+        T.train(cfg, train_set, run, progress=False)
+    monkeypatch.setattr(T, "make_batch", real)
+    assert T.read_checkpoint(run / "last.pt")["step"] == 10
+    assert _steps_of(T.read_log(run / "log.jsonl")) == list(range(1, 14))
+    summary = T.train(cfg, train_set, run, resume=True, progress=False)
+    assert summary["steps"] == 20 and T.read_checkpoint(run / "last.pt")["step"] == 20
+    rows = T.read_log(run / "log.jsonl")
+    assert _steps_of(rows) == list(range(1, 21))
+    # same config but max_steps / checkpoint_every, neither of which changes steps 1..20
+    assert _losses(rows) == _losses(quick_run["rows"][:20])
+
+
+def test_resume_without_checkpoint_starts_from_scratch(train_set, quick_run, tmp_path):
+    cfg = quick_cfg("train.max_steps=2", "train.log_every=1")
+    summary = T.train(cfg, train_set, tmp_path / "new", resume=True, progress=False)
+    assert summary["steps"] == 2
+    assert _losses(T.read_log(tmp_path / "new" / "log.jsonl")) == _losses(quick_run["rows"][:2])
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill(humans_dir, quick_run, tmp_path):
+    run = tmp_path / "run"
+    sets = ["--set", "train.max_steps=60", "--set", "train.checkpoint_every=10", "--set", "train.max_minutes=none"]
+    args = ["train", "--preset", "quick", "--data", str(humans_dir), "--out", str(run), *sets, "--no-progress",
+            "--workers", "1"]
+    proc = subprocess.Popen([sys.executable, "-m", "ifmatch", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env=subprocess_env())
+    deadline = time.time() + 180
+    try:
+        while not (run / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL, f"training ended before the kill: {proc.stderr.read()[-2000:]}"
+    killed_at = T.read_checkpoint(run / "last.pt")["step"]
+    assert killed_at in (10, 20, 30, 40, 50)
+    assert cli.main([*args, "--resume"]) == 0
+    assert T.read_checkpoint(run / "last.pt")["step"] == 60
+    rows = T.read_log(run / "log.jsonl")
+    assert _steps_of(rows) == list(range(5, 61, 5))  # quick preset logs every 5 steps; no step twice
+    # the uninterrupted session run (same seed and step budget; it logs every step and checkpoints at other
+    # steps, neither of which changes the losses): the same losses at every logged step, bit for bit
+    ref = {r["step"]: r for r in _losses(quick_run["rows"])}
+    assert _losses(rows) == [ref[s] for s in _steps_of(rows)]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# DDP
+# ----------------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(humans_dir, quick_run, tmp_path):
+    run = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone", "-m", "ifmatch",
+           "train", "--preset", "quick", "--data", str(humans_dir), "--out", str(run), "--set", "train.max_steps=20",
+           "--set", "train.log_every=1", "--set", "train.max_minutes=none", "--no-progress", "--workers", "1"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=subprocess_env())
+    assert p.returncode == 0, p.stderr[-3000:]
+    summaries = [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
+    assert len(summaries) == 1 and summaries[0]["world"] == 2 and summaries[0]["steps"] == 20  # rank 0 only
+    assert sorted(x.name for x in run.iterdir()) == ["config.json", "last.pt", "log.jsonl", "loss_curves.png"]
+    assert T.read_checkpoint(run / "last.pt")["step"] == 20
+    rows = T.read_log(run / "log.jsonl")
+    assert _steps_of(rows) == list(range(1, 21))
+    ddp = np.array([r["total"] for r in rows])
+    single = np.array([r["total"] for r in quick_run["rows"][:20]])
+    for curve in (ddp, single):
+        assert np.isfinite(curve).all() and curve[-5:].mean() < 0.9 * curve[:5].mean()
+    model, _, _ = T.load_model(run / "last.pt")
+    assert torch.isfinite(model.latents.weight).all()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# ablation switches
+# ----------------------------------------------------------------------------------------------------------
+def test_without_field_regularisers(train_set, tmp_path):
+    rows = _short_run(train_set, tmp_path, "loss.sdr=0", "loss.smooth=0", "loss.vol=0")
+    for r in rows:
+        assert r["sdr"] == r["smooth"] == r["vol"] == 0.0
+        assert r["surf"] > 0 and r["sdf_value"] > 0 and np.isfinite(r["total"])
+
+
+def test_without_sdfnet(train_set, tmp_path):
+    rows = _short_run(train_set, tmp_path, "model.use_sdfnet=false")
+    for r in rows:
+        assert r["sdf_value"] == r["sdf_offsurface"] == r["sdf_normal"] == r["sdf_eikonal"] == 0.0
+        assert r["surf"] > 0 and r["sdr"] > 0 and np.isfinite(r["total"])
+    model, cfg, _ = T.load_model(tmp_path / "last.pt")
+    assert model.sdfnet is None and cfg.model.use_sdfnet is False
+
+
+def test_linear_sdr_kernel_changes_only_sdr(train_set, quick_run, tmp_path):
+    r = _short_run(train_set, tmp_path, "loss.sdr_kernel=linear", steps=1)[0]
+    ref = quick_run["rows"][0]  # same seed: same init and same first batch
+    assert r["surf"] == ref["surf"] and r["sdf_value"] == ref["sdf_value"]
+    assert np.isfinite(r["sdr"]) and r["sdr"] != ref["sdr"]
+
+
+def test_displacement_volume_form(train_set, quick_run, tmp_path):
+    # near-identity init: det(I + grad D) ~ 1 (paper form, L_vol ~ 0), det(grad D) ~ 0 (public code, L_vol ~ 1)
+    r = _short_run(train_set, tmp_path, "loss.volume_form=displacement", steps=2)
+    assert r[0]["vol"] > 0.5 > quick_run["rows"][0]["vol"]
+    assert all(np.isfinite(x["total"]) for x in r)
+
+
+def test_sine_deformation_network(train_set, tmp_path):
+    rows = _short_run(train_set, tmp_path, "model.def_activation=sine")
+    assert all(np.isfinite(r[k]) for r in rows for k in TERMS)
+    _, cfg, _ = T.load_model(tmp_path / "last.pt")
+    assert cfg.model.def_activation == "sine"
+
+
+def test_grad_clip_is_applied(train_set, tmp_path, monkeypatch):
+    seen = []
+    real = torch.nn.utils.clip_grad_norm_
+
+    def spy(params, max_norm, *a, **k):
+        seen.append(max_norm)
+        return real(params, max_norm, *a, **k)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy)
+    _short_run(train_set, tmp_path / "a", steps=2)
+    assert seen == []
+    _short_run(train_set, tmp_path / "b", "train.grad_clip=0.5", steps=2)
+    assert seen == [0.5, 0.5]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# CLI errors
+# ----------------------------------------------------------------------------------------------------------
+def test_cli_missing_data_dir_exits_2(tmp_path, capsys):
+    code = cli.main(["train", "--preset", "quick", "--data", str(tmp_path / "missing_dir"), "--out",
+                     str(tmp_path / "r"), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("ifmatch: error:") and "missing_dir" in err[0], err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("item", ["train.no_such_key=1", "nosection.x=1", "train.max_steps=ten", "loss.sdr"])
+def test_cli_bad_override_exits_2(humans_dir, tmp_path, capsys, item):
+    code = cli.main(["train", "--preset", "quick", "--data", str(humans_dir), "--out", str(tmp_path / "r"),
+                     "--set", item, "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("ifmatch: error:")
+    assert not (tmp_path / "r").exists()
