@@ -252,7 +252,7 @@ class Fitter:
                 best, best_z, bad = v, z.detach().clone(), 0
             else:
                 bad += 1
-                if bad >= I.patience:
+                if I.patience and bad >= I.patience:  # patience 0 = no early stop (config)
                     break
         return best_z, hist
 
@@ -285,17 +285,18 @@ class Fitter:
                 best, best_z, bad = v, z.detach().clone(), 0
             else:
                 bad += 1
-                if bad >= I.patience:
+                if I.patience and bad >= I.patience:  # patience 0 = no early stop (config)
                     break
         return best_z, hist
 
     # -- public --------------------------------------------------------------------------------------------
-    def cache_key(self, shape: Shape) -> str:
-        I = self.cfg.infer
+    def cache_key(self, shape: Shape, seed: int = 0) -> str:
+        """Key of a fit: geometry, checkpoint, inference config, dense template and the fit's seed."""
         from .config import to_dict
 
         h = hashlib.sha256()
         h.update(_hash_arrays(shape.vertices, shape.faces).encode())
+        h.update(f"seed={int(seed)}".encode())
         h.update(self.checkpoint_id.encode())
         h.update(json.dumps(to_dict(self.cfg)["infer"], sort_keys=True).encode())
         h.update(_hash_arrays(self.dense.numpy()).encode())
@@ -305,7 +306,7 @@ class Fitter:
         """Fit one shape (mesh or cloud, original frame). See the module docstring for the stages."""
         if len(shape.vertices) < 10:
             raise InputError(f"{shape.name or 'input'}: too few points to fit ({len(shape.vertices)})")
-        key = self.cache_key(shape)
+        key = self.cache_key(shape, seed)
         if use_cache and self.cache_dir is not None:
             hit = self._load_cached(key, shape)
             if hit is not None:
