@@ -349,15 +349,13 @@ plt.show()
 # | notebook | what it teaches |
 # |---|---|
 # | `00_overview` | this page: problem, data, method, map, metric, variants |
-# | `01_sdf_preprocessing` | normalisation, surface/volume samples, signed distances, template pairs, variants |
-# | `02` | the networks: batched SIREN, hypernetwork heads, Hyper-S/SDFNet and Hyper-D/DeFieldNet |
-# | `03` | the losses: L_SDF, L_surf, L_smooth, L_vol and the SDR (RBF interpolation) |
-# | `04` | training the auto-decoder: loop, checkpoints, loss curves |
-# | `05` | inference: MAP latent fit, Chamfer refinement, the map through deformed templates |
-# | `06` | evaluation: geodesic error, accuracy curves, baselines on the benchmark variants |
-# | `07` | robustness, ablations and real-looking inputs (depth scans, partial shapes) |
-#
-# (The exact titles of 02–07 are in their own first cells; this table gives the order of the pipeline.)
+# | `01_sdf_preprocessing` | normalisation, surface/volume samples, signed distances, template pairs, cache, variants |
+# | `02_siren_hypernetwork` | SIREN and the hypernetwork: one body's SDF, then many bodies from latent codes |
+# | `03` | the losses of Eqs. 1 and 5–7 and the SDR (RBF interpolation, Eqs. 2–4) |
+# | `04_training` | training: latents, the two hypernetworks and the energy of Eq. 8 |
+# | `05_inference` | fitting unseen shapes (Eqs. 9–10), the map, and the outlier flag |
+# | `06_robustness` | the benchmark table, accuracy curves, noise and clutter sweeps |
+# | `07_ablations` | which component does what, and paper versus public code |
 #
 # The library follows the data flow, one module per step (see `DEVELOPING.md`):
 #
