@@ -60,7 +60,9 @@ def map_through_templates(src_points: np.ndarray, src_template: np.ndarray, tgt_
     d, j = cKDTree(src_template).query(src_points, k=1, workers=-1)
     _, p2p = cKDTree(tgt_points).query(tgt_template[j], k=1, workers=-1)
     dist = d / max(src_scale, 1e-12)
-    conf = np.exp(-(dist / max(outlier_threshold, 1e-12)) ** 2)
+    # floored at the smallest positive float: exp underflows to 0 beyond ~27 thresholds, and the
+    # confidence is documented (and used) as a value in (0, 1]
+    conf = np.maximum(np.exp(-(dist / max(outlier_threshold, 1e-12)) ** 2), np.finfo(np.float64).tiny)
     return MatchResult(p2p_src_to_tgt=p2p.astype(np.int64), confidence=conf, outlier=dist > outlier_threshold,
                        distance=dist)
 

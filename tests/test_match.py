@@ -1,0 +1,239 @@
+"""Tests for ifmatch.match: the map through two deformed templates (synthetic oracles), confidence and the
+outlier flag, the Matcher on anny bodies, and the `ifmatch match` command (mesh/cloud pairs, outliers,
+render, bad inputs). A quick model trained once per session."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from _fixtures import humans_dir, quick_run, run_ifmatch, train_set  # noqa: F401
+from ifmatch import cli
+from ifmatch.corrupt import make_variant
+from ifmatch.errors import InputError
+from ifmatch.io import Shape, load_map, load_shape, save_cloud, save_mesh
+from ifmatch.match import Matcher, dense_template_points, map_through_templates, template_of
+
+
+# ----------------------------------------------------------------------------------------------------------
+# map_through_templates on synthetic data
+# ----------------------------------------------------------------------------------------------------------
+def test_identity_setting_gives_identity_map():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(300, 3))
+    tgt = rng.normal(size=(300, 3)) * 2 + 5  # another shape, same indexing
+    res = map_through_templates(src, src, tgt, tgt)
+    np.testing.assert_array_equal(res.p2p_src_to_tgt, np.arange(300))
+    assert res.p2p_src_to_tgt.dtype == np.int64
+    assert not res.outlier.any()
+    np.testing.assert_allclose(res.confidence, 1.0)
+    np.testing.assert_allclose(res.distance, 0.0)
+
+
+def test_map_goes_through_the_template_index():
+    # template point j lands at src_template[j] on the source and tgt_template[j] on the target: a source
+    # point next to src_template[j] maps to the target point next to tgt_template[j]
+    rng = np.random.default_rng(1)
+    T = rng.normal(size=(50, 3))
+    perm = rng.permutation(50)
+    src_pts = T + 1e-3 * rng.normal(size=T.shape)
+    tgt_pts = (T * 3.0)[perm]  # target points in another order
+    res = map_through_templates(src_pts, T, T * 3.0, tgt_pts)
+    inv = np.argsort(perm)
+    np.testing.assert_array_equal(res.p2p_src_to_tgt, inv)
+
+
+def test_outlier_flag_and_confidence():
+    rng = np.random.default_rng(2)
+    surf = rng.normal(size=(200, 3))
+    surf /= np.linalg.norm(surf, axis=1, keepdims=True)  # points on a unit sphere
+    far = rng.normal(size=(20, 3))
+    far = 3.0 * far / np.linalg.norm(far, axis=1, keepdims=True)  # 2 units off the surface
+    mid = surf[:10] * 1.02  # 0.02 off the surface: below the 0.04 threshold
+    src = np.concatenate([surf, far, mid])
+    res = map_through_templates(src, surf, surf, surf, src_scale=1.0, outlier_threshold=0.04)
+    np.testing.assert_array_equal(res.outlier, np.r_[np.zeros(200, bool), np.ones(20, bool), np.zeros(10, bool)])
+    assert np.all((res.confidence > 0) & (res.confidence <= 1)), res.confidence.min()
+    assert np.all(res.confidence[:200] == 1.0)
+    assert res.confidence[200:220].max() < res.confidence[220:].min() < 1.0
+    np.testing.assert_allclose(res.distance[220:], 0.02, atol=1e-9)
+    marked = res.with_outliers_marked()
+    assert np.all(marked[200:220] == -1) and np.all(marked[:200] >= 0) and np.all(marked[220:] >= 0)
+    assert np.all(res.p2p_src_to_tgt >= 0)  # the plain map never has -1
+    # distances are relative to the source's scale: the same points at 100x scale are not outliers
+    big = map_through_templates(src * 100, surf * 100, surf, surf, src_scale=100.0)
+    np.testing.assert_array_equal(big.outlier, res.outlier)
+    np.testing.assert_allclose(big.distance, res.distance, atol=1e-9)
+
+
+def test_confidence_decreases_with_distance():
+    T = np.zeros((1, 3))
+    d = np.linspace(0, 0.5, 40)
+    src = np.c_[d, np.zeros(40), np.zeros(40)]
+    res = map_through_templates(src, T, T, T)
+    assert np.all(np.diff(res.confidence) < 0) and res.confidence[0] == 1.0 and res.confidence[-1] > 0
+
+
+def test_templates_must_match():
+    with pytest.raises(InputError):
+        map_through_templates(np.zeros((3, 3)), np.zeros((4, 3)), np.zeros((5, 3)), np.zeros((2, 3)))
+
+
+def test_dense_template_points():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    f = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])
+    np.testing.assert_array_equal(dense_template_points(v, f, 0), v)
+    d1 = dense_template_points(v, f, 1)
+    assert len(d1) == 4 + 6  # one midpoint per edge
+    np.testing.assert_array_equal(d1[:4], v)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Matcher on anny bodies
+# ----------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def split(humans_dir):
+    return json.loads((humans_dir / "split.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def matcher(quick_run, tmp_path_factory):
+    return Matcher(quick_run["ckpt"], cache_dir=tmp_path_factory.mktemp("fits"))
+
+
+def _mesh(humans_dir, name):
+    return load_shape(humans_dir / "meshes" / f"{name}.ply")
+
+
+def test_matcher_on_test_bodies(matcher, humans_dir, split):
+    a, b = (_mesh(humans_dir, n) for n in split["test"])
+    res, t = matcher.match(a, b)
+    p2p = res.p2p_src_to_tgt
+    assert p2p.shape == (len(a.vertices),) and p2p.dtype == np.int64
+    assert p2p.min() >= 0 and p2p.max() < len(b.vertices)
+    assert res.confidence.shape == res.outlier.shape == res.distance.shape == p2p.shape
+    assert np.all((res.confidence > 0) & (res.confidence <= 1))
+    assert {"fit_source", "fit_target", "map", "stages_source", "stages_target"} <= set(t)
+    np.testing.assert_array_equal(matcher(a, b), p2p)  # baseline-style call, from the fit cache
+    # not a collapse onto a few points (the weak quick model hits ~13% of the target's vertices: its fits
+    # are ~0.1 m off the surface, so nearest-neighbour look-ups concentrate)
+    assert len(np.unique(p2p)) > 0.05 * len(b.vertices)
+
+
+def test_matcher_beats_a_random_map_on_training_bodies(matcher, humans_dir, split):
+    """Shapes the model saw, same topology: vertex i of the source corresponds to vertex i of the target.
+
+    Measured with the 60-step quick model: mean error ~0.2 m against ~0.55-0.75 m for a random map (the
+    Euclidean nearest neighbour gets ~0.22-0.29). Only the robust half is asserted."""
+    rng = np.random.default_rng(0)
+    names = split["train"]
+    for s, t in [(names[0], names[1]), (names[2], names[3])]:
+        a, b = _mesh(humans_dir, s), _mesh(humans_dir, t)
+        p2p = matcher(a, b)
+        err = np.linalg.norm(b.vertices[p2p] - b.vertices, axis=1).mean()
+        rand = np.mean([np.linalg.norm(b.vertices[rng.integers(0, len(b.vertices), len(a.vertices))]
+                                       - b.vertices, axis=1).mean() for _ in range(5)])
+        assert err < 0.5 * rand, (s, t, err, rand)
+
+
+def test_matcher_missing_template_in_checkpoint():
+    with pytest.raises(InputError, match="no template"):
+        template_of({"extra": {}})
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the command line
+# ----------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def files(humans_dir, split, tmp_path_factory):
+    """Two test meshes and noisy clouds of them, plus a cloud with far outliers appended."""
+    d = tmp_path_factory.mktemp("match_files")
+    out = {}
+    for i, n in enumerate(split["test"]):
+        m = _mesh(humans_dir, n)
+        out[f"mesh{i}"] = save_mesh(d / f"mesh{i}.ply", m.vertices, m.faces)
+        v = make_variant("noisy_cloud", m.vertices, m.faces, seed=i, shape=n)
+        out[f"cloud{i}"] = save_cloud(d / f"cloud{i}.ply", v.points)
+    c = load_shape(out["cloud0"]).vertices
+    rng = np.random.default_rng(0)
+    far = c.mean(0) + rng.normal(size=(25, 3)) / 0.5 * np.ptp(c, axis=0).max()
+    out["cloud0_outliers"] = save_cloud(d / "cloud0_outliers.ply", np.concatenate([c, far]))
+    out["n_far"] = 25
+    return out
+
+
+def _match(files, src, tgt, out, ckpt, *extra):
+    return cli.main(["match", str(files[src]), str(files[tgt]), "--out", str(out), "--checkpoint", str(ckpt), *extra])
+
+
+@pytest.mark.parametrize("src,tgt", [("mesh0", "mesh1"), ("mesh0", "cloud1"), ("cloud0", "cloud1")])
+def test_cli_match_pairs(files, quick_run, tmp_path, capsys, src, tgt):
+    code = _match(files, src, tgt, tmp_path / "map.txt", quick_run["ckpt"])
+    assert code == 0
+    n_src, n_tgt = len(load_shape(files[src]).vertices), len(load_shape(files[tgt]).vertices)
+    lines = (tmp_path / "map.txt").read_text().splitlines()
+    assert len(lines) == n_src
+    m = load_map(tmp_path / "map.txt", n_source=n_src, n_target=n_tgt)
+    assert m.min() >= 0  # no -1 without --flag-outliers
+    assert f"({n_src} lines)" in capsys.readouterr().out
+
+
+def test_cli_flag_outliers_marks_exactly_the_flagged_points(files, quick_run, tmp_path, capsys):
+    code = _match(files, "cloud0_outliers", "cloud1", tmp_path / "map.txt", quick_run["ckpt"], "--flag-outliers")
+    assert code == 0
+    written = load_map(tmp_path / "map.txt")
+    src, tgt = load_shape(files["cloud0_outliers"]), load_shape(files["cloud1"])
+    res, _ = Matcher(quick_run["ckpt"]).match(src, tgt)  # same seed: the same fits and flags
+    np.testing.assert_array_equal(written == -1, res.outlier)
+    np.testing.assert_array_equal(written[~res.outlier], res.p2p_src_to_tgt[~res.outlier])
+    assert res.outlier[-files["n_far"]:].all()  # the far points appended to the cloud are all flagged
+    assert f"{int(res.outlier.sum())} flagged outliers" in capsys.readouterr().out
+
+
+def test_cli_render_writes_png(files, quick_run, tmp_path):
+    code = _match(files, "mesh0", "cloud1", tmp_path / "map.txt", quick_run["ckpt"], "--render",
+                  str(tmp_path / "pair.png"))
+    assert code == 0
+    png = (tmp_path / "pair.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000
+
+
+def _bad_files(tmp_path, files):
+    empty = tmp_path / "empty.ply"
+    empty.write_bytes(b"")
+    nan = tmp_path / "nan.xyz"
+    nan.write_text("0 0 0\n1 0 0\nnan 1 0\n0 0 1\n")
+    return {"missing": tmp_path / "nope.ply", "empty": empty, "nan": nan}
+
+
+@pytest.mark.parametrize("which", ["missing", "empty", "nan"])
+@pytest.mark.parametrize("side", ["source", "target"])
+def test_cli_bad_input_exits_2(files, quick_run, tmp_path, capsys, which, side):
+    bad = _bad_files(tmp_path, files)[which]
+    good = files["mesh1"]
+    src, tgt = (bad, good) if side == "source" else (good, bad)
+    code = cli.main(["match", str(src), str(tgt), "--out", str(tmp_path / "map.txt"), "--checkpoint",
+                     str(quick_run["ckpt"])])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("ifmatch: error:"), err
+    assert bad.name in err[0]
+    assert not (tmp_path / "map.txt").exists()
+
+
+def test_cli_missing_or_corrupt_checkpoint_exits_2(files, quick_run, tmp_path, capsys):
+    for ckpt in (tmp_path / "none.pt", tmp_path / "cut.pt"):
+        if ckpt.name == "cut.pt":
+            ckpt.write_bytes(quick_run["ckpt"].read_bytes()[:5000])
+        code = _match(files, "mesh0", "mesh1", tmp_path / "map.txt", ckpt)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and err[0].startswith("ifmatch: error:") and ckpt.name in err[0], err
+    assert not (tmp_path / "map.txt").exists()
+
+
+def test_cli_errors_in_a_fresh_process_have_no_traceback(files, tmp_path):
+    nan = _bad_files(tmp_path, files)["nan"]
+    p = run_ifmatch("match", nan, files["mesh1"], "--out", tmp_path / "m.txt", "--checkpoint", tmp_path / "x.pt")
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
