@@ -349,6 +349,21 @@ def _maybe_init_distributed() -> bool:
     return False
 
 
+# Train fields that only set the budget or the bookkeeping: a resumed run may change them (e.g. give a run
+# that stopped at its time limit more minutes or epochs) without changing what it computes per step.
+BUDGET_FIELDS = ("epochs", "max_steps", "max_minutes", "checkpoint_every", "log_every", "num_threads")
+
+
+def resume_key(cfg) -> str:
+    """Hash of everything a resumed run must share with its checkpoint (all but ``BUDGET_FIELDS``)."""
+    from dataclasses import replace
+
+    from .config import config_hash
+
+    base = replace(cfg.train, **{f: getattr(type(cfg.train)(), f) for f in BUDGET_FIELDS})
+    return config_hash(replace(cfg, train=base, infer=type(cfg.infer)()))
+
+
 def steps_per_epoch(n_shapes: int, batch_size: int) -> int:
     return max(1, math.ceil(n_shapes / batch_size))
 
@@ -365,7 +380,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progre
     Returns a summary dict (steps, seconds, last terms). Killing the process loses at most the steps since
     the last checkpoint; ``resume=True`` continues from ``out_dir/last.pt`` (same config required).
     """
-    from .config import config_hash, save_config
+    from .config import from_dict, save_config
     from .losses import total_loss
     from .model import IFMatchModel
 
@@ -385,7 +400,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progre
     ckpt = out_dir / "last.pt"
     if resume and ckpt.exists():
         state = read_checkpoint(ckpt)
-        if state["config_hash"] != config_hash(cfg):
+        if resume_key(from_dict(state["config"])) != resume_key(cfg):
             raise CheckpointError(f"{ckpt} was made with another config; resume needs the same config (see {out_dir/'config.json'})")
         if state.get("data_fingerprint") != data.fingerprint():
             raise CheckpointError(f"{ckpt} was trained on other data; resume needs the same training set")
