@@ -388,6 +388,8 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progre
     started_dist = _maybe_init_distributed()
     rank, world = _dist_info()
     T = cfg.train
+    if T.batch_size < world:  # each process takes batch[rank::world]: an empty share crashes make_batch
+        raise InputError(f"train.batch_size ({T.batch_size}) must be at least the number of processes ({world})")
     torch.manual_seed(T.seed)
     if T.num_threads:
         torch.set_num_threads(T.num_threads)

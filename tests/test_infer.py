@@ -169,13 +169,15 @@ def test_fit_cache_hit_and_corruption(loaded, test_meshes, mesh_fit, tmp_path):
 
 
 def test_fit_cache_keys(loaded, test_meshes, tmp_path):
-    f = make_fitter(loaded, cache_dir=tmp_path)
+    small = ("infer.stage1_steps=3", "infer.stage2_steps=3")
+    f = make_fitter(loaded, *small, cache_dir=tmp_path)
     f.fit(test_meshes[0])
+    assert "cached" in f.fit(test_meshes[0]).timings
     # another seed is another fit, not the cached one
     s1 = f.fit(test_meshes[0], seed=1)
     assert "cached" not in s1.timings
     # another inference config too
-    g = make_fitter(loaded, "infer.stage2_steps=3", cache_dir=tmp_path)
+    g = make_fitter(loaded, *small, "infer.stage2_steps=2", cache_dir=tmp_path)
     assert "cached" not in g.fit(test_meshes[0]).timings
     # use_cache=False never reads
     assert "cached" not in f.fit(test_meshes[0], use_cache=False).timings

@@ -18,7 +18,7 @@ import torch
 from _fixtures import QUICK_STEPS, humans_dir, quick_cfg, quick_run, subprocess_env, train_set  # noqa: F401
 from ifmatch import __version__, cli
 from ifmatch import train as T
-from ifmatch.errors import CheckpointError
+from ifmatch.errors import CheckpointError, InputError
 from ifmatch.model import IFMatchModel
 
 TERMS = ("sdf_value", "sdf_offsurface", "sdf_normal", "sdf_eikonal", "surf", "sdr_surface", "sdr", "smooth",
@@ -252,6 +252,13 @@ def test_ddp_two_cpu_processes(humans_dir, quick_run, tmp_path):
         assert np.isfinite(curve).all() and curve[-5:].mean() < 0.9 * curve[:5].mean()
     model, _, _ = T.load_model(run / "last.pt")
     assert torch.isfinite(model.latents.weight).all()
+
+
+def test_batch_smaller_than_world_is_an_input_error(train_set, tmp_path, monkeypatch):
+    monkeypatch.setattr(T, "_dist_info", lambda: (0, 2))
+    with pytest.raises(InputError, match="at least the number of processes"):
+        T.train(quick_cfg("train.batch_size=1", "train.max_steps=1"), train_set, tmp_path, progress=False)
+    assert not (tmp_path / "last.pt").exists()
 
 
 # ----------------------------------------------------------------------------------------------------------
