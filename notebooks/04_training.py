@@ -94,8 +94,7 @@ SEED = 0
 PRESET = "quick" if QUICK else "cpu"
 N_TRAIN = 12 if QUICK else 48
 STEPS = 400 if QUICK else 1500
-RESUME_STEPS = 40 if QUICK else 60        # the "2N" of section 7
-CHUNK_MINUTES = 0.02 if QUICK else 0.25   # wall-time limit per job in section 7
+RESUME_STEPS = 40 if QUICK else 60  # the "2N" of section 7
 OUT = Path("../out/notebooks/04_training")
 OUT.mkdir(parents=True, exist_ok=True)
 torch.set_num_threads(1 if QUICK else 2)
@@ -341,40 +340,37 @@ assert np.all(np.diff(S) <= 1e-9) and 0 < explained[:2].sum() <= 1 + 1e-9
 # %% [markdown]
 # ## 7. Checkpoints and resuming
 #
-# Long runs die: a cluster job hits its wall-time limit, a laptop sleeps. `train` writes `last.pt`
-# atomically (a kill leaves the old file or the new one, never half a file), and `train(..., resume=True)`
-# continues from it. Each epoch's data order and each step's point draws are functions of (seed, step)
-# alone, so a resumed run sees exactly the batches the uninterrupted run would have seen.
+# Long runs die or run out of budget: a cluster job hits its wall-time limit, a laptop sleeps. `train`
+# writes `last.pt` atomically (a kill leaves the old file or the new one, never half a file), and
+# `train(..., resume=True)` continues from it. Each epoch's data order and each step's point draws are
+# functions of (seed, step) alone, so a resumed run sees exactly the batches an uninterrupted run would
+# have seen.
 #
-# We simulate a queue that grants jobs of `CHUNK_MINUTES` minutes: the first job trains with
-# `max_minutes` set and stops early; every further job resumes until the run reaches its `RESUME_STEPS`
-# (`max_steps`, "2N"). The config must stay the same across resumes (it is checked: a checkpoint made with
-# another config, or other training data, is refused).
+# We train N steps, then resume the same run with a budget of 2N. The budget fields (`max_steps`,
+# `epochs`, `max_minutes`, logging) may change between the two calls; everything that shapes the
+# optimisation may not (it is checked: a checkpoint made with another loss, model or data is refused).
 
 # %%
+N = RESUME_STEPS // 2
 RES = OUT / "run_resume"
 shutil.rmtree(RES, ignore_errors=True)
-cfg_r = config.apply_overrides(cfg, [f"train.max_steps={RESUME_STEPS}", f"train.max_minutes={CHUNK_MINUTES}"])
-jobs = []
-while not jobs or jobs[-1]["steps"] < RESUME_STEPS:
-    s = T.train(cfg_r, data, RES, resume=bool(jobs), progress=False)
-    jobs.append(s)
-    assert len(jobs) < 100, "no progress"
-print("steps after each job:", [j["steps"] for j in jobs], "| stopped by:", [j["stopped"] for j in jobs])
+first = T.train(config.apply_overrides(cfg, [f"train.max_steps={N}"]), data, RES, progress=False)
+cfg_r = config.apply_overrides(cfg, [f"train.max_steps={2 * N}"])
+second = T.train(cfg_r, data, RES, resume=True, progress=False)
+print(f"first call: {first['steps']} steps; after resume: {second['steps']} steps")
 
 # %% [markdown]
-# The checks: the checkpoint says `RESUME_STEPS`; the log holds each logged step once (a resumed run drops
-# rows written after the last checkpoint before appending); and the losses are those of the first
-# `RESUME_STEPS` steps of the uninterrupted run of section 2 (which had the same seed and data, only a
-# larger `max_steps`).
+# The checks: the checkpoint says 2N; the log holds each logged step once (a resumed run also drops rows
+# written after the last checkpoint, as a killed run leaves them); and the losses are those of the first
+# 2N steps of the uninterrupted run of section 2 (same seed and data, only a larger `max_steps`).
 
 # %%
 ck = T.read_checkpoint(RES / "last.pt")
 rows_r = T.read_log(RES / "log.jsonl")
 steps_r = [r["step"] for r in rows_r]
-print(f"checkpoint step {ck['step']}, {len(jobs)} jobs, logged steps {steps_r}")
-assert ck["step"] == RESUME_STEPS == jobs[-1]["steps"]
-assert steps_r == sorted(set(steps_r)) and steps_r[-1] == RESUME_STEPS
+print(f"checkpoint step {ck['step']}, logged steps {steps_r}")
+assert first["steps"] == N and second["steps"] == ck["step"] == 2 * N
+assert steps_r == sorted(set(steps_r)) and steps_r[-1] == 2 * N
 ref = {r["step"]: r for r in rows}
 assert all(np.isclose(r["total"], ref[r["step"]]["total"], rtol=1e-5) for r in rows_r if r["step"] in ref), \
     "the resumed run reproduces the uninterrupted one"
@@ -406,8 +402,8 @@ assert refused is not None and "another config" in refused
 #   from the (near-identity) initialisation, most at the extremities.
 # * The latent codes spread out from their initialisation; PCA plus the generating parameters in
 #   `params.json` is the way to ask what they encode.
-# * Checkpoints are atomic, resuming needs the same config and data, and a resumed run reproduces the
-#   uninterrupted one step for step.
+# * Checkpoints are atomic; a run can be resumed with a larger budget (not with another loss, model or
+#   data), and the resumed run reproduces the uninterrupted one step for step.
 #
 # In quick mode everything above comes from a tiny model trained for under a minute: the curves and the
 # checks are real, the accuracy is not paper-scale.
@@ -419,8 +415,9 @@ assert refused is not None and "another config" in refused
 # 2. Set `loss.sdf=0` (no SDFNet term). How do the latent codes and the per-vertex error change?
 # 3. In full mode, colour the latent PCA by `morphological_age`, `weight` and the pose template. Which
 #    varies along PC 1?
-# 4. Make the first job stop by killing the process instead of a time cap (`ifmatch train ... &`, then
-#    `kill -9`), and resume with `ifmatch train ... --resume`. Which steps does the log show?
+# 4. Simulate a queue of short jobs: set `train.max_minutes=0.02` and call `train(..., resume=True)` in a
+#    loop until `max_steps` is reached. Then kill a run instead (`ifmatch train ... &`, `kill -9`) and
+#    resume it with `ifmatch train ... --resume`. Which steps does the log show in each case?
 #
 # ## Next
 # Notebook 05 fits the latent of **unseen** shapes with the trained networks frozen (Eq. 9–10), and maps
