@@ -374,6 +374,12 @@ fig.savefig(OUT / "sdf_slices.png", dpi=90)
 plt.show()
 
 # %% [markdown]
+# Near the body the two slices agree (the zero level set, black, is the same curve); far from it the SIREN's
+# field is wavy and too small (see the cube corners printed above: ~0.4–0.5 instead of ~0.8). Only 3/50 of the
+# volume samples are uniform, so the far field is barely supervised, which is acceptable because matching only
+# uses the region near the surface.
+
+# %% [markdown]
 # ## 3 · The zero level set: marching cubes and a render
 #
 # The SIREN is a continuous function; to look at the surface it represents we evaluate it on a regular grid
