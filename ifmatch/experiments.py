@@ -424,13 +424,14 @@ def check_orderings(table: Sequence[Mapping[str, Any]], key: str = "err_mean") -
 
     Returns
     -------
-    list of dict: ``claim``, ``holds`` (bool), ``values`` ({name: error}), ``kind`` (``claim``/``pairwise``)
+    list of dict: ``id`` (stable across tables), ``claim`` (text), ``holds`` (bool), ``values`` ({name: error}
+    or the pair counts), ``kind`` (``claim``/``pairwise``)
     """
     err = {r["name"]: float(r[key]) for r in table if r.get(key) is not None and np.isfinite(float(r[key]))}
     out = []
     for claim, need, test in _ordering_claims():
         if all(n in err for n in need):
-            out.append({"claim": claim, "holds": bool(test(err)), "values": {n: err[n] for n in need},
+            out.append({"id": claim, "claim": claim, "holds": bool(test(err)), "values": {n: err[n] for n in need},
                         "kind": "claim"})
     have = [n for n in PAPER_ABLATIONS if n in err]
     agree = total = 0
@@ -444,7 +445,8 @@ def check_orderings(table: Sequence[Mapping[str, Any]], key: str = "err_mean") -
             total += 1
             agree += int(np.sign(err[a] - err[b]) == s1)
     if total:
-        out.append({"claim": f"pairs of ablations ordered as in the paper: {agree}/{total}", "holds": agree == total,
+        out.append({"id": "pairwise", "claim": f"pairs of ablations ordered as in the paper: {agree}/{total}",
+                    "holds": agree == total,
                     "values": {"agree": agree, "total": total}, "kind": "pairwise"})
     return out
 

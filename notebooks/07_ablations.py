@@ -1,0 +1,287 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.16.4
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 07 · Ablations: which component does what, and paper versus public code
+#
+# **Paper:** supplementary §4 "Ablation Studies" (its Table: mean geodesic error x 100 on SHREC'19 /
+# FAUST-remesh) and the paper-vs-code differences listed in `shared/notes/method.md`.
+#
+# | ablation | training objective | test objective | SHREC'19 | FAUST |
+# |---|---|---|---|---|
+# | ours | L_SDF + L_surf + L_SDR + L_smooth + L_vol | MAP (L_SDF + L_SDR) + Chamfer | 6.5 | 2.6 |
+# | w/o SDFNet | L_SDR + L_surf + L_vol + L_smooth | without L_SDF | 11.6 | 14.8 |
+# | w/o field-regul. | L_surf + L_SDF | without L_SDR | 7.3 | 4.9 |
+# | Tr-Te w/o L_SDR | L_SDF + L_vol + L_smooth + L_surf | L_SDF only | 7.5 | 3.7 |
+# | Te w/o L_SDR | as ours | L_SDF only | 6.8 | 3.6 |
+# | w/o L_surf | L_SDR + L_vol + L_smooth (+ L_SDF here) | as ours | 17.0 | 26.8 |
+# | w/o Opt | as ours | MAP only, no Chamfer refinement (Eq. 10) | 10.8 | 5.0 |
+#
+# The paper reads two messages from this table: SDFNet matters (a latent learned from the deformation alone
+# is worse), and so does SDR (both in training and at test time). The correspondence supervision L_surf
+# matters most of all. The *fidelity* rows are not in the paper: each switches one choice from the paper's
+# text to what the authors' public code does (linear SDR kernel, volume term on det(grad D), sine DeFieldNet,
+# the public loss weights, dropout left on at test time).
+#
+# ## Learning goals
+# After this notebook you can
+# 1. express an ablation as config overrides for training and for inference (`ifmatch.experiments.ABLATIONS`)
+#    and see which ablations share a training;
+# 2. run the study with `experiments.run_ablations` (resumable; one training per distinct config) and read
+#    `ablations.md` with the paper's numbers beside ours;
+# 3. check the paper's orderings on this run's numbers (`experiments.check_orderings`), instead of trusting
+#    them;
+# 4. look at the template reconstructed by each ablation (the supplementary's ablation figure).
+#
+# ## Runtime
+# * **quick** (`IFMATCH_MODE=quick`, CI): the seven paper ablations (five distinct trainings) with the quick
+#   preset and **40 training steps** each on 8 anny bodies, evaluated on 3 test bodies (re-meshed and noisy
+#   point clouds). About 3 minutes on 2 CPU cores. The models are far too small and too briefly trained for
+#   the numbers to mean anything; the notebook shows the machinery, and the ordering check says honestly
+#   how much of the paper's table such a run reproduces.
+# * **full** (default): every ablation, paper and fidelity (12 rows, 9 distinct trainings), with the `cpu`
+#   preset on 500 bodies; each training is capped at 2 h on 2 CPU cores, so about **18 h of training** plus
+#   about 3–4 h of evaluation (20 test bodies, two variants, 12 matchers) and ~20 min to generate and
+#   preprocess the bodies. Finished trainings are reused when the notebook is rerun, killed ones resumed;
+#   the same study runs from the shell as `ifmatch experiments ablations --preset cpu ...`. On a GPU with
+#   the `paper` preset each training is hours, not minutes.
+#
+# ## What is simplified
+# * Synthetic anny bodies stand in for SHREC'19 and FAUST; the benchmark variants `remeshed` (a mesh) and
+#   `noisy_cloud` (a point cloud) stand in for the two data sets.
+# * With `model.use_sdfnet=false` there is no SDF term at test time, and this library's MAP stage then does
+#   nothing: the "w/o SDFNet" test is latent retrieval + Chamfer refinement. The paper minimises its
+#   training objective without L_SDF at test time, which would need the target's correspondences.
+# * "w/o L_surf": the paper's equation drops L_SDF as well, its text keeps the SDF representation; we keep
+#   L_SDF (only `loss.surf=0`).
+#
+# ## Contents
+# 1. Set-up
+# 2. The ablations as data, and the shared trainings
+# 3. Data and benchmark
+# 4. Running the study
+# 5. Ours next to the paper
+# 6. Which of the paper's orderings hold in this run
+# 7. The reconstructed template per ablation
+# 8. Summary, exercises
+
+# %% [markdown]
+# ## 1. Set-up
+
+# %%
+import os
+
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")  # headless pyvista (EGL)
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from IPython import get_ipython
+from IPython.display import Markdown, display
+
+import ifmatch
+from ifmatch import config, corrupt, experiments, humans, io, mode
+
+print(ifmatch.mode.banner())
+QUICK = ifmatch.mode.is_quick()
+T_START = time.perf_counter()
+
+# %% [markdown]
+# Every size of the notebook in one cell. Quick mode starts from a clean folder; full mode keeps its
+# trainings (hours each) so that a rerun only evaluates.
+
+# %%
+SEED = 0
+PRESET = "quick" if QUICK else "cpu"
+CFG = config.get_preset(PRESET)
+OUT = Path("../out/notebooks/07_ablations")
+if QUICK:
+    shutil.rmtree(OUT, ignore_errors=True)
+OUT.mkdir(parents=True, exist_ok=True)
+NAMES = list(experiments.PAPER_ABLATIONS) if QUICK else list(experiments.ABLATIONS)
+N_TRAIN, N_TEST = (8, 3) if QUICK else (CFG.data.n_train, CFG.data.n_test)
+TRAIN_BUDGET = ["train.max_steps=40", "train.max_minutes=none"] if QUICK else []
+VARIANTS = list(experiments.DEFAULT_VARIANTS)
+print(f"preset {PRESET}, {len(NAMES)} ablations, {N_TRAIN} train + {N_TEST} test bodies, variants {VARIANTS}")
+
+# %% [markdown]
+# ## 2. The ablations as data
+# Each entry holds the overrides applied to the training config and those applied at test time, the paper's
+# two numbers and a description of the objectives. Overrides are the strict `section.key=value` strings of
+# `config.apply_overrides`: a typo fails loudly instead of silently training the full model.
+
+# %%
+for n in NAMES:
+    a = experiments.ABLATIONS[n]
+    tr = ", ".join(a.train_overrides) if len(a.train_overrides) < 4 else f"{len(a.train_overrides)} loss fields"
+    print(f"{a.label:22s} train: {tr or '-':45s} test: {', '.join(a.infer_overrides) or '-'}")
+
+# %% [markdown]
+# Ablations that change only the test objective (`Te w/o L_SDR`, `w/o Opt`, test-time dropout) share the
+# training of `ours`. `training_groups` finds the distinct trainings; the key is a hash of the training config,
+# so a different budget or preset never reuses a wrong checkpoint.
+
+# %%
+groups = experiments.training_groups(NAMES, PRESET, [f"train.seed={SEED}", *TRAIN_BUDGET])
+for key, members in groups.items():
+    print(f"{key:28s} <- {', '.join(members)}")
+
+# %%
+assert len(groups) < len(NAMES)
+assert any({"ours", "te_wo_sdr", "wo_chamfer"} <= set(m) for m in groups.values())
+
+# %% [markdown]
+# ## 3. Data and benchmark
+# Training bodies and held-out test bodies of one topology (vertex index = ground truth), then the two
+# benchmark variants of the test bodies.
+
+# %%
+humans.make_humans(OUT / "humans", N_TRAIN, N_TEST, seed=SEED, topology=CFG.data.topology, progress=False)
+entries = corrupt.make_variants(OUT / "humans", OUT / "bench", SEED, variants=VARIANTS)
+test_names = json.loads((OUT / "humans" / "split.json").read_text())["test"]
+print(f"{len(entries)} benchmark shapes; test bodies {test_names}")
+
+# %% [markdown]
+# ## 4. Running the study
+# `run_ablations` trains each distinct configuration once (`OUT/<train_key>/last.pt`, with `done.json` once
+# finished), builds one `Matcher` per ablation with its test-time overrides, and evaluates all of them in one
+# `evaluate_benchmark` call (so the geodesic distances of each target are computed once).
+
+# %%
+t0 = time.perf_counter()
+table = experiments.run_ablations(OUT / "humans", OUT / "bench", OUT / "study", preset=PRESET, names=NAMES,
+                                  seed=SEED, extra_train_overrides=TRAIN_BUDGET, progress=False, variants=VARIANTS)
+print(f"study: {time.perf_counter() - t0:.0f} s")
+get_ipython().run_line_magic("matplotlib", "inline")  # train.train switched matplotlib to Agg: back inline
+display(Markdown((OUT / "study" / "ablations.md").read_text()))
+
+# %%
+assert [r["name"] for r in table] == NAMES
+assert all(np.isfinite(r[f"err_{v}"]) for r in table for v in VARIANTS)
+assert len({r["train_key"] for r in table}) == len(groups)  # each distinct training once
+
+# %% [markdown]
+# ## 5. Ours next to the paper
+# The absolute values cannot be compared (other bodies, a model ~100x smaller). What can be compared is the
+# *shape* of the table: each ablation's error relative to the full model. A bar above 1 means the component
+# removed helped.
+
+# %%
+by = {r["name"]: r for r in table}
+paper_rows = [n for n in NAMES if experiments.ABLATIONS[n].kind == "paper" and n != "ours"]
+x = np.arange(len(paper_rows))
+series = {f"this run ({v})": [by[n][f"err_{v}"] / by["ours"][f"err_{v}"] for n in paper_rows] for v in VARIANTS}
+series["paper SHREC'19"] = [by[n]["paper_shrec19"] / by["ours"]["paper_shrec19"] for n in paper_rows]
+series["paper FAUST"] = [by[n]["paper_faust"] / by["ours"]["paper_faust"] for n in paper_rows]
+fig, ax = plt.subplots(figsize=(9, 3.6))
+w = 0.8 / len(series)
+for i, (lab, ys) in enumerate(series.items()):
+    ax.bar(x + (i - (len(series) - 1) / 2) * w, ys, w, label=lab)
+ax.axhline(1.0, color="k", lw=0.8)
+ax.set_xticks(x, [experiments.ABLATIONS[n].label for n in paper_rows], rotation=20)
+ax.set_yscale("log")
+ax.set_ylabel("error / error of ours")
+ax.legend(fontsize=8)
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## 6. Which of the paper's orderings hold in this run
+# `check_orderings` tests each statement the paper's table supports ("w/o L_surf is the worst", "Te w/o L_SDR
+# is worse than ours", ...) on this run's numbers, per variant and on the mean over variants, and counts the
+# pairs of ablations ordered as in the paper (pairs on which SHREC'19 and FAUST disagree are left out). The
+# text below is generated from the numbers of this run; nothing is asserted about the outcome.
+#
+# One tie is built in: a point cloud has no signed distance of its own, so the test-time SDR term is never
+# used on `noisy_cloud`, and "Te w/o L_SDR" equals "ours" there by construction (the statement that it is
+# worse cannot hold on clouds). The SDR test-time comparison is meaningful on the mesh variant only.
+
+# %%
+cols = [f"err_{v}" for v in VARIANTS] + ["err_mean"]
+checks = {col: {c["id"]: c for c in experiments.check_orderings(table, key=col)} for col in cols}
+
+
+def cell(x):
+    if x is None:
+        return "-"  # an ablation it needs did not run
+    if x["id"] == "pairwise":
+        return x["claim"].split(": ")[-1]  # "agree/total"
+    return "holds" if x["holds"] else "does not hold"
+
+
+lines = [f"**The paper's orderings in this run** ({'QUICK mode: tiny models, 40 steps' if QUICK else PRESET + ' preset'})",
+         "", "| paper's statement | " + " | ".join(VARIANTS) + " | mean over variants |", "|---" * (len(cols) + 1) + "|"]
+for cid, c in checks["err_mean"].items():
+    text = "pairs of ablations ordered as in the paper" if cid == "pairwise" else c["claim"]
+    lines.append(f"| {text} | " + " | ".join(cell(checks[col].get(cid)) for col in cols) + " |")
+display(Markdown("\n".join(lines)))
+
+# %%
+n_hold = sum(c["holds"] for c in checks["err_mean"].values() if c["kind"] == "claim")
+n_all = sum(c["kind"] == "claim" for c in checks["err_mean"].values())
+print(f"{n_hold}/{n_all} of the paper's ordering statements hold on the mean error of this run")
+assert n_all >= 5  # every statement could be checked (all paper ablations ran)
+
+# %% [markdown]
+# ## 7. The reconstructed template per ablation
+# The supplementary's ablation figure shows the template mesh deformed onto a test shape by each ablation.
+# The template keeps its faces, coloured by its own rest-pose coordinates: a smooth deformation keeps the
+# colours smooth and the surface unfolded; folds, spikes or shrunken limbs show what a missing term lets
+# happen. (The paper reports SDR giving a visibly smoother reconstruction.)
+
+# %%
+shape = io.load_mesh(OUT / "humans" / "meshes" / f"{test_names[0]}.ply")
+fig, deformed = experiments.render_template_per_ablation(
+    OUT / "study", shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
+    path=OUT / "template_per_ablation.png", ncols=4, window_size=(220, 330) if QUICK else (300, 450))
+plt.show()
+
+# %% [markdown]
+# A number to go with the picture: how far the deformed template's vertices lie from the input surface
+# (one-sided Chamfer, template -> shape, in units of the shape's size). Large values mean the template was not
+# pulled onto the shape.
+
+# %%
+from scipy.spatial import cKDTree
+
+scale = float(np.linalg.norm(shape.vertices - shape.vertices.mean(0), axis=1).max())
+tree = cKDTree(shape.vertices)
+fit_err = {n: float(tree.query(d)[0].mean() / scale) for n, d in deformed.items()}
+for n, e in sorted(fit_err.items(), key=lambda t: t[1]):
+    print(f"{experiments.ABLATIONS[n].label:22s} template -> shape distance {100 * e:5.2f} % of the radius")
+assert set(fit_err) == set(NAMES) and all(np.isfinite(list(fit_err.values())))
+print(f"notebook total: {time.perf_counter() - T_START:.0f} s ({'quick' if QUICK else 'full'} mode)")
+
+# %% [markdown]
+# ## Summary
+# * An ablation is data: training overrides, test-time overrides, the paper's numbers. Ablations that differ
+#   only at test time share one training; `run_ablations` trains each distinct config once and can be
+#   stopped and rerun.
+# * The table of this run sits beside the paper's, and the orderings the paper claims are checked on this
+#   run's numbers (section 6), not assumed. In quick mode the models are tiny and briefly trained, so few
+#   orderings are expected to survive; in full mode (cpu preset) the check is the reproduction test.
+# * The template per ablation shows what each term does to the deformation field.
+#
+# ## Exercises
+# 1. Add the fidelity rows in quick mode (`NAMES = list(experiments.ABLATIONS)`): which public-code choice
+#    changes the error most?
+# 2. Raise the budget to `train.max_steps=300`: do more of the paper's orderings hold?
+# 3. Run `experiments.training_size_sweep` with sizes (4, 8) on this data (supplementary §5) and compare the
+#    full model with the surface-only baseline.
+#
+# **Previous:** `06_robustness` (benchmark table, noise and clutter sweeps).
