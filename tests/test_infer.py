@@ -205,6 +205,10 @@ def test_yaw_grid_proper_rotations(n, flip):
 
 
 def test_rotation_search_recovers_yawed_input(loaded, test_meshes):
+    # Only the Chamfer is asserted. Measured with the quick model: for this body the search settles on a
+    # rotation that leaves it facing backwards (90 + 90 degrees), and on the upright body it also picks
+    # 180 degrees, because its fit is better back to front (Chamfer 0.030 vs 0.064): Chamfer alone does not
+    # tell front from back for a weak model.
     m = test_meshes[0]
     c = m.vertices.mean(0)
     turned = Shape(vertices=(m.vertices - c) @ yaw(90).T + c, faces=m.faces, name="turned")
