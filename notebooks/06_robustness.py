@@ -247,6 +247,8 @@ for m, ys in noise["errors"].items():
 fig, ax = plots.plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
                            ylabel="mean geodesic error x 100", logx=True,
                            title="20% outliers + Gaussian noise on the rest")
+ax.set_xticks(noise["levels"], [f"{s:g}" for s in noise["levels"]])
+ax.minorticks_off()
 plt.show()
 
 # %% [markdown]
