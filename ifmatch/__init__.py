@@ -7,4 +7,5 @@ io -> humans / datasets / corrupt -> sampling -> nets -> model -> losses + sdr -
 
 __version__ = "0.1.0"
 
+from . import mode  # noqa: F401  (ifmatch.mode.banner() works after a bare `import ifmatch`)
 from .errors import IfmatchError, InputError  # noqa: F401

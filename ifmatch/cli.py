@@ -26,6 +26,7 @@ COMMAND_MODULES: list[tuple[str | None, str]] = [
     (None, "ifmatch.train"),
     (None, "ifmatch.match"),
     (None, "ifmatch.evaluate"),
+    (None, "ifmatch.experiments"),
     (None, "ifmatch.demo"),
 ]
 

@@ -573,6 +573,7 @@ def save_config(path: str | os.PathLike, cfg: Config) -> Path:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a config beside a checkpoint is for everyone to read
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

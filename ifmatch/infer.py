@@ -153,6 +153,7 @@ class Fitter:
             np.asarray(dense_template if dense_template is not None else template["vertices"], np.float32)
         )
         self.checkpoint_id = checkpoint_id
+        self._deadline: float | None = None
         self.cache_dir = Path(cache_dir) if cache_dir else None
         with torch.no_grad():
             self.train_latents = self.model.latents.weight.detach().clone()
@@ -165,32 +166,40 @@ class Fitter:
     def _deform(self, z: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         return self.model.deform(z[None], pts[None])[0]
 
+    def _past_deadline(self) -> bool:
+        return self._deadline is not None and time.perf_counter() > self._deadline
+
     @torch.no_grad()
-    def _retrieve(self, target_pts: np.ndarray, rotations: list[np.ndarray], rng) -> tuple[torch.Tensor, np.ndarray, float]:
-        """Best (latent, rotation) by one-sided + reverse Chamfer of each training latent's deformed template."""
+    def _retrieve(self, target_pts: np.ndarray, rotations: list[np.ndarray], rng,
+                  n_best: int = 1) -> list[tuple[torch.Tensor, np.ndarray, float]]:
+        """The ``n_best`` starts (latent, rotation, Chamfer), best first, each a different training latent at
+        its best rotation, ranked by the symmetric Chamfer between its deformed template and the input.
+        With ``init="mean"`` the only latent is the mean training latent (its best rotation)."""
         I = self.cfg.infer
         tpl = self.t_surface[rng.choice(len(self.t_surface), min(I.retrieval_points, len(self.t_surface)), replace=False)]
         sub = target_pts[rng.choice(len(target_pts), min(4 * len(tpl), len(target_pts)), replace=False)]
         cands = self.train_latents
         if I.init == "mean":
             cands = cands.mean(0, keepdim=True)
-        best = (None, None, math.inf)
         chunk = 64
         deformed = []
         for i in range(0, len(cands), chunk):
             zc = cands[i:i + chunk]
             deformed.append(self.model.deform(zc, tpl[None].expand(len(zc), -1, -1)).numpy())
         deformed = np.concatenate(deformed)
-        for R in rotations:
+        trees = [cKDTree(d) for d in deformed]
+        best_per_latent: dict[int, tuple[float, int]] = {}
+        for r, R in enumerate(rotations):
             tgt = sub @ R.T
             tree = cKDTree(tgt)
             for j, d in enumerate(deformed):
                 d1 = tree.query(d, k=1, workers=1)[0]
-                d2 = cKDTree(d).query(tgt, k=1, workers=1)[0]
+                d2 = trees[j].query(tgt, k=1, workers=1)[0]
                 c = float((d1 ** 2).mean() + (d2 ** 2).mean())
-                if c < best[2]:
-                    best = (cands[j].clone(), R, c)
-        return best
+                if c < best_per_latent.get(j, (math.inf, 0))[0]:
+                    best_per_latent[j] = (c, r)
+        ranked = sorted(best_per_latent.items(), key=lambda kv: kv[1][0])[:max(1, n_best)]
+        return [(cands[j].clone(), rotations[r], c) for j, (c, r) in ranked]
 
     # -- stage 1 -------------------------------------------------------------------------------------------
     def _stage1(self, z: torch.Tensor, shape_n: Shape, samples: dict | None, rng) -> tuple[torch.Tensor, list]:
@@ -215,6 +224,8 @@ class Fitter:
         best, best_z, bad = math.inf, z.detach().clone(), 0
         n = I.n_points
         for it in range(I.stage1_steps):
+            if self._past_deadline():
+                break
             if samples is not None:
                 a = torch.as_tensor(rng.integers(0, len(sp), n))
                 b = torch.as_tensor(rng.integers(0, len(vp), n))
@@ -273,6 +284,8 @@ class Fitter:
         hist: list[float] = []
         best, best_z, bad = math.inf, z.detach().clone(), 0
         for it in range(I.stage2_steps):
+            if self._past_deadline():
+                break
             d = self._deform(z, tpl)
             a, b = ch(d)
             total = a + b + I.latent_weight * latent_loss(z[None])
@@ -318,29 +331,51 @@ class Fitter:
         t0 = time.perf_counter()
         vn, norm = normalise(np.asarray(shape.vertices, np.float64))
         rotations = yaw_grid(I.n_rotations, I.rotation_flip) if I.rotation_search else [np.eye(3)]
-        z0, R, _ = self._retrieve(vn, rotations, rng)
-        if I.init == "mean":
-            z0 = self.train_latents.mean(0)
-        vr = vn @ R.T
+        self._deadline = t0 + I.time_budget_s if I.time_budget_s else None
+        n_starts = 1 if I.init == "mean" else I.n_restarts
+        starts = self._retrieve(vn, rotations, rng, n_best=n_starts)
         timings["init"] = time.perf_counter() - t0
-        samples = None
-        t1 = time.perf_counter()
-        if shape.is_mesh and I.use_sdr:
-            samples = self._mesh_samples(vr, shape.faces, seed)
-        shape_r = Shape(vertices=vr, faces=shape.faces, normals=None, name=shape.name)
-        z1, h1 = self._stage1(z0, shape_r, samples, rng)
-        timings["stage1"] = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        z2, h2 = self._stage2(z1, vr, rng)
-        timings["stage2"] = time.perf_counter() - t2
+        timings["stage1"] = timings["stage2"] = 0.0
+        best = None
+        for k, (z0, R, _) in enumerate(starts):
+            if k > 0 and self._past_deadline():
+                break
+            vr = vn @ R.T
+            t1 = time.perf_counter()
+            samples = None
+            if shape.is_mesh and I.use_sdr:
+                samples = self._mesh_samples(vr, shape.faces, seed)
+            shape_r = Shape(vertices=vr, faces=shape.faces, normals=None, name=shape.name)
+            z1, h1 = self._stage1(z0, shape_r, samples, rng)
+            timings["stage1"] += time.perf_counter() - t1
+            t2 = time.perf_counter()
+            z2, h2 = self._stage2(z1, vr, rng)
+            timings["stage2"] += time.perf_counter() - t2
+            score = self._final_chamfer(z2, vr, rng)
+            if best is None or score < best[0]:
+                best = (score, z2, R, h1, h2, k)
+        score, z2, R, h1, h2, k_best = best
+        timings["starts"] = float(len(starts))
+        self._deadline = None
         with torch.no_grad():
             dense = self._deform(z2, self.dense).numpy().astype(np.float64)
         res = FitResult(latent=z2, rotation=R, normalisation=norm,
-                        template_deformed=norm.invert(dense @ R), history={"stage1": h1, "stage2": h2},
+                        template_deformed=norm.invert(dense @ R),
+                        history={"stage1": h1, "stage2": h2, "final_chamfer": score, "start": k_best},
                         timings=timings)
         if self.cache_dir is not None:
             self._save_cached(key, res)
         return res
+
+    @torch.no_grad()
+    def _final_chamfer(self, z: torch.Tensor, target_pts: np.ndarray, rng) -> float:
+        """Symmetric Chamfer of the fitted template to the input (how restarts are compared)."""
+        I = self.cfg.infer
+        sub = target_pts
+        if len(sub) > I.max_target_points:
+            sub = sub[rng.choice(len(sub), I.max_target_points, replace=False)]
+        a, b = NNChamfer(sub, trim=I.chamfer_trim)(self._deform(z, self._chamfer_points(rng)))
+        return float(a + b)
 
     def fit_many(self, shapes: list[Shape], *, seed: int = 0, progress: bool = True) -> list[FitResult]:
         """Fit N shapes once each (N fits, not N^2, for all pairs among them)."""

@@ -22,6 +22,10 @@ def _axes(ax: Any, figsize: tuple[float, float] = (5.0, 3.5)):
     return ax.figure, ax
 
 
+# columns of a training log that are not loss terms (never drawn as curves)
+BOOKKEEPING = ("step", "epoch", "seconds")
+
+
 def _loss_series(log: Any, x_key: str) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], str]:
     """term -> (x, y) from a list of row dicts or a dict term -> list."""
     if isinstance(log, Mapping):
@@ -35,7 +39,7 @@ def _loss_series(log: Any, x_key: str) -> tuple[dict[str, tuple[np.ndarray, np.n
         raise InputError("log must be a non-empty list of dicts (one per logged step) or a dict term -> values")
     keys: list[str] = []
     for r in rows:
-        keys += [k for k in r if k not in keys and k != x_key]
+        keys += [k for k in r if k not in keys and k != x_key and k not in BOOKKEEPING]
     series = {}
     for k in keys:
         xs, ys = [], []

@@ -514,16 +514,15 @@ def _write_loss_figure(out_dir: Path) -> None:
     rows = read_log(path)
     if not rows:
         return
-    import matplotlib
+    # a Figure of its own (Agg canvas), never pyplot: switching the global backend would make every later
+    # figure of a notebook that trains vanish
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg", force=False)
     from .plots import plot_loss_curves
 
-    fig, _ = plot_loss_curves(rows)
+    fig = Figure(figsize=(7, 4))
+    plot_loss_curves(rows, ax=fig.subplots())
     fig.savefig(out_dir / "loss_curves.png", dpi=110, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
 
 
 # ----------------------------------------------------------------------------------------------------------
