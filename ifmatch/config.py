@@ -375,8 +375,11 @@ def _cpu() -> Config:
         loss=loss_preset("paper"),
         train=TrainConfig(batch_size=8, epochs=60, lr=3e-4, lr_latent=1e-3, checkpoint_every=100,
                           log_every=50, num_threads=2, max_minutes=120.0),
-        infer=InferConfig(stage1_steps=300, stage1_lr=3e-4, stage2_steps=500, stage2_lr=1e-3, patience=50,
-                          n_points=4000, n_restarts=3, dense_template_subdiv=1, time_budget_s=120.0),
+        # sized for ~20 s per shape on 2 CPU cores (bench infer): 1,000 points per step, early stopping,
+        # two retrieved starts; the paper/upstream run 750 + 1000 steps on 8,000 points on a GPU
+        infer=InferConfig(stage1_steps=100, stage1_lr=1e-3, stage2_steps=250, stage2_lr=1e-3, patience=30,
+                          n_points=1000, max_target_points=10000, retrieval_points=256, n_restarts=2,
+                          dense_template_subdiv=1, time_budget_s=60.0),
     )
 
 

@@ -181,23 +181,19 @@ class Fitter:
         cands = self.train_latents
         if I.init == "mean":
             cands = cands.mean(0, keepdim=True)
-        chunk = 64
-        deformed = []
+        chunk = 32
+        sub_t = torch.as_tensor(sub, dtype=torch.float32)
+        best_per_latent: dict[int, tuple[float, int]] = {}
         for i in range(0, len(cands), chunk):
             zc = cands[i:i + chunk]
-            deformed.append(self.model.deform(zc, tpl[None].expand(len(zc), -1, -1)).numpy())
-        deformed = np.concatenate(deformed)
-        trees = [cKDTree(d) for d in deformed]
-        best_per_latent: dict[int, tuple[float, int]] = {}
-        for r, R in enumerate(rotations):
-            tgt = sub @ R.T
-            tree = cKDTree(tgt)
-            for j, d in enumerate(deformed):
-                d1 = tree.query(d, k=1, workers=1)[0]
-                d2 = trees[j].query(tgt, k=1, workers=1)[0]
-                c = float((d1 ** 2).mean() + (d2 ** 2).mean())
-                if c < best_per_latent.get(j, (math.inf, 0))[0]:
-                    best_per_latent[j] = (c, r)
+            d = self.model.deform(zc, tpl[None].expand(len(zc), -1, -1))  # (C, P, 3)
+            for r, R in enumerate(rotations):
+                tgt = sub_t @ torch.as_tensor(R.T, dtype=torch.float32)  # (M, 3)
+                d2 = torch.cdist(d, tgt[None].expand(len(zc), -1, -1)).pow(2)  # (C, P, M), chunked over C
+                c = d2.min(dim=2).values.mean(1) + d2.min(dim=1).values.mean(1)  # symmetric Chamfer, (C,)
+                for j, cj in enumerate(c.tolist()):
+                    if cj < best_per_latent.get(i + j, (math.inf, 0))[0]:
+                        best_per_latent[i + j] = (cj, r)
         ranked = sorted(best_per_latent.items(), key=lambda kv: kv[1][0])[:max(1, n_best)]
         return [(cands[j].clone(), rotations[r], c) for j, (c, r) in ranked]
 
