@@ -316,6 +316,29 @@ def read_checkpoint(path: Path) -> dict:
     return state
 
 
+def export_checkpoint(src: Path, dst: Path, *, provenance: dict | None = None) -> Path:
+    """Write a shippable copy of a training checkpoint: no optimizer state, plus a provenance record.
+
+    ``provenance`` (command, seed, wall time, machine, ...) is stored under ``extra['provenance']`` and shown
+    by ``describe_checkpoint``. The copy loads with :func:`load_model` like the original.
+    """
+    state = read_checkpoint(src)
+    state["optimizer"] = None
+    state["extra"] = dict(state.get("extra", {}))
+    state["extra"]["provenance"] = dict(provenance or {})
+    state["extra"]["provenance"].setdefault("exported_from_step", int(state["step"]))
+    atomic_torch_save(state, Path(dst))
+    return Path(dst)
+
+
+def describe_checkpoint(path: Path) -> dict:
+    """Step, config name, parameter count and provenance of a checkpoint (for READMEs and `--help`)."""
+    state = read_checkpoint(path)
+    n = sum(int(v.numel()) for v in state["model"].values())
+    return {"step": int(state["step"]), "config": state["config"].get("name"), "parameters": n,
+            "n_training_shapes": int(state["n_shapes"]), "provenance": state.get("extra", {}).get("provenance", {})}
+
+
 def load_model(path: Path, *, device: str = "cpu"):
     """Rebuild the model of a checkpoint. Returns ``(model, cfg, state)``; the model is in eval mode."""
     from .config import from_dict

@@ -22,3 +22,19 @@ def test_other_changes_refuse_to_resume(train_set, tmp_path, override):  # noqa:
     T.train(quick_cfg("train.max_steps=2"), train_set, run, progress=False)
     with pytest.raises(CheckpointError, match="another config"):
         T.train(quick_cfg("train.max_steps=4", override), train_set, run, resume=True, progress=False)
+
+
+def test_export_drops_the_optimizer_and_loads(train_set, tmp_path):  # noqa: F811
+    import torch
+
+    run = tmp_path / "run"
+    T.train(quick_cfg("train.max_steps=3"), train_set, run, progress=False)
+    dst = T.export_checkpoint(run / "last.pt", tmp_path / "ship.pt", provenance={"command": "x", "seed": 0})
+    assert dst.stat().st_size < (run / "last.pt").stat().st_size
+    info = T.describe_checkpoint(dst)
+    assert info["step"] == 3 and info["provenance"]["seed"] == 0 and info["provenance"]["exported_from_step"] == 3
+    m1, _, _ = T.load_model(run / "last.pt")
+    m2, _, _ = T.load_model(dst)
+    x = torch.rand(1, 5, 3)
+    z = m1.latents.weight[:1]
+    assert torch.equal(m1.deform(z, x), m2.deform(z, x))
