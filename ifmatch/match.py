@@ -185,7 +185,9 @@ def _cli_match(args: argparse.Namespace) -> int:
     save_map(args.out, p2p)
     for who in ("source", "target"):
         st = t[f"stages_{who}"]
-        print(f"fit {who}: " + ", ".join(f"{k} {v:.2f} s" for k, v in st.items()) + f" (total {t['fit_' + who]:.2f} s)")
+        stages = ", ".join(f"{k} {v:.2f} s" for k, v in st.items() if k != "starts")
+        starts = f", {int(st['starts'])} starts" if "starts" in st else ""
+        print(f"fit {who}: {stages} (total {t['fit_' + who]:.2f} s{starts})")
     print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
           + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
     if args.render:
