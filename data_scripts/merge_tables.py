@@ -1,0 +1,49 @@
+#!/usr/bin/env python
+"""Merge the ``results.json`` of several ``ifmatch evaluate`` runs (same benchmark) into one Markdown table.
+
+Rows: variants; columns: every method of every run (mean geodesic error x 100 over pairs, '*' where a
+method does not apply); then seconds per pair (amortised: fits are cached per shape).
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("results", nargs="+", type=Path, help="results.json files")
+    ap.add_argument("--out", type=Path, default=None, help="write the table here too")
+    a = ap.parse_args()
+    summary: dict[str, dict[str, dict]] = {}
+    methods: list[str] = []
+    for p in a.results:
+        s = json.loads(p.read_text())["summary"]
+        for v, d in s.items():
+            for m, e in d.items():
+                summary.setdefault(v, {})[m] = e
+                if m not in methods:
+                    methods.append(m)
+
+    def cell(e, key, fmt):
+        if e is None:
+            return ""
+        if e.get("status") == "*":
+            return "*"
+        x = e.get(key)
+        return fmt.format(x) if isinstance(x, (int, float)) else str(x)
+
+    head = "| variant | " + " | ".join(methods) + " | " + " | ".join(f"s/pair {m}" for m in methods) + " |"
+    lines = [head, "|" + "---|" * (1 + 2 * len(methods))]
+    for v in summary:
+        errs = [cell(summary[v].get(m), "mean_error_x100", "{:.2f}") for m in methods]
+        secs = [cell(summary[v].get(m), "seconds_per_pair", "{:.1f}") for m in methods]
+        lines.append(f"| {v} | " + " | ".join(errs) + " | " + " | ".join(secs) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if a.out:
+        a.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
