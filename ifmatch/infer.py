@@ -50,6 +50,7 @@ class FitResult:
     template_deformed : (T, 3) array, the template points deformed by the fitted field, in the input's
         ORIGINAL frame (rotation and normalisation undone).
     history : per-stage loss lists; timings : seconds per stage.
+    score : final symmetric Chamfer of the kept start; start : its index among the ``n_starts`` tried.
     """
 
     latent: torch.Tensor
@@ -58,6 +59,9 @@ class FitResult:
     template_deformed: np.ndarray
     history: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    score: float = float("nan")
+    start: int = 0
+    n_starts: int = 1
 
     def to_input_frame(self, x_norm: np.ndarray) -> np.ndarray:
         """Map points from the fitted (rotated, normalised) frame back to the input's frame."""
@@ -351,14 +355,13 @@ class Fitter:
             if best is None or score < best[0]:
                 best = (score, z2, R, h1, h2, k)
         score, z2, R, h1, h2, k_best = best
-        timings["starts"] = float(len(starts))
         self._deadline = None
         with torch.no_grad():
             dense = self._deform(z2, self.dense).numpy().astype(np.float64)
         res = FitResult(latent=z2, rotation=R, normalisation=norm,
                         template_deformed=norm.invert(dense @ R),
-                        history={"stage1": h1, "stage2": h2, "final_chamfer": score, "start": k_best},
-                        timings=timings)
+                        history={"stage1": h1, "stage2": h2}, timings=timings, score=float(score), start=int(k_best),
+                        n_starts=len(starts))
         if self.cache_dir is not None:
             self._save_cached(key, res)
         return res
@@ -396,7 +399,8 @@ class Fitter:
         atomic_save_npz(self._cache_path(key), key=np.array(key), latent=res.latent.numpy(), rotation=res.rotation,
                         centre=res.normalisation.centre, scale=np.array(res.normalisation.scale),
                         template_deformed=res.template_deformed,
-                        history=np.array(json.dumps(res.history)), timings=np.array(json.dumps(res.timings)))
+                        history=np.array(json.dumps(res.history)), timings=np.array(json.dumps(res.timings)),
+                        score=np.array(res.score), start=np.array(res.start), n_starts=np.array(res.n_starts))
 
     def _load_cached(self, key: str, shape: Shape) -> FitResult | None:
         p = self._cache_path(key)
@@ -409,7 +413,8 @@ class Fitter:
                 res = FitResult(latent=torch.as_tensor(z["latent"]), rotation=z["rotation"],
                                 normalisation=Normalisation(centre=z["centre"], scale=float(z["scale"])),
                                 template_deformed=z["template_deformed"], history=json.loads(str(z["history"])),
-                                timings={"cached": 0.0})
+                                timings={"cached": 0.0}, score=float(z["score"]), start=int(z["start"]),
+                                n_starts=int(z["n_starts"]))
             return res
         except Exception as exc:  # corrupt or stale: refit
             log.warning("fit cache %s unreadable (%s): refitting", p.name, exc)

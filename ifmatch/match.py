@@ -135,6 +135,7 @@ class Matcher:
         t["map"] = time.perf_counter() - t0
         t["stages_source"] = fs.timings
         t["stages_target"] = ft.timings
+        t["starts_source"], t["starts_target"] = fs.n_starts, ft.n_starts
         return res, t
 
     def __call__(self, src: Shape, tgt: Shape, **kw) -> np.ndarray:
@@ -185,9 +186,8 @@ def _cli_match(args: argparse.Namespace) -> int:
     save_map(args.out, p2p)
     for who in ("source", "target"):
         st = t[f"stages_{who}"]
-        stages = ", ".join(f"{k} {v:.2f} s" for k, v in st.items() if k != "starts")
-        starts = f", {int(st['starts'])} starts" if "starts" in st else ""
-        print(f"fit {who}: {stages} (total {t['fit_' + who]:.2f} s{starts})")
+        stages = ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
+        print(f"fit {who}: {stages} (total {t['fit_' + who]:.2f} s, {t['starts_' + who]} starts)")
     print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
           + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
     if args.render:

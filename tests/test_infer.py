@@ -62,8 +62,8 @@ def _check_fit(res, shape, template, cfg):
     assert 1 <= len(h1) <= cfg.infer.stage1_steps and 1 <= len(h2) <= cfg.infer.stage2_steps
     assert h2[-1] < h2[0], "stage-2 Chamfer did not decrease"
     assert min(h1) < h1[0]
-    assert set(res.timings) == {"init", "stage1", "stage2", "starts"}
-    assert 1 <= res.timings["starts"] <= cfg.infer.n_restarts
+    assert set(res.timings) == {"init", "stage1", "stage2"}
+    assert 1 <= res.n_starts <= cfg.infer.n_restarts and 0 <= res.start < res.n_starts
     # the deformed template lies on the input, in the input's frame: Chamfer below the shape's size (the quick
     # model is weak) and below that of the undeformed template placed in the same frame
     size = np.linalg.norm(np.ptp(shape.vertices, axis=0))
@@ -111,17 +111,17 @@ def test_step_budgets_are_respected(loaded, test_meshes):
     res = f.fit(test_meshes[0])
     assert len(res.history["stage1"]) == 7 and len(res.history["stage2"]) == 5
     none = make_fitter(loaded, "infer.stage1_steps=0", "infer.stage2_steps=0").fit(test_meshes[0])
-    assert none.history["stage1"] == [] and none.history["stage2"] == []
+    assert none.history == {"stage1": [], "stage2": []}
     assert np.isfinite(none.template_deformed).all()
 
 
 def test_restarts_keep_the_best_start_and_the_time_budget_stops_early(loaded, test_meshes):
     one = make_fitter(loaded, "infer.n_restarts=1").fit(test_meshes[0])
     three = make_fitter(loaded, "infer.n_restarts=3").fit(test_meshes[0])
-    assert one.timings["starts"] == 1 and three.timings["starts"] == 3
-    assert 0 <= three.history["start"] < 3
+    assert one.n_starts == 1 and three.n_starts == 3
+    assert 0 <= three.start < 3
     # the best of three starts includes the first start, so it fits at least as well (same seed, same draws)
-    assert three.history["final_chamfer"] <= one.history["final_chamfer"] * 1.05
+    assert three.score <= one.score * 1.05
     tight = make_fitter(loaded, "infer.time_budget_s=0.01", "infer.patience=0", "infer.stage1_steps=500",
                         "infer.stage2_steps=500", "infer.n_restarts=3").fit(test_meshes[0])
     assert len(tight.history["stage1"]) + len(tight.history["stage2"]) < 50
