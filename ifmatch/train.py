@@ -543,8 +543,16 @@ def _write_loss_figure(out_dir: Path) -> None:
 
     from .plots import plot_loss_curves
 
-    fig = Figure(figsize=(7, 4))
-    plot_loss_curves(rows, ax=fig.subplots())
+    from .plots import BOOKKEEPING
+
+    # switched-off terms are exactly 0 and have no place on a log axis; the total goes on its own panel
+    terms = [k for k in rows[-1] if k not in BOOKKEEPING and k != "total"
+             and any(isinstance(r.get(k), (int, float)) and r.get(k) > 0 for r in rows)]
+    fig = Figure(figsize=(11, 4))
+    ax_terms, ax_total = fig.subplots(1, 2)
+    if terms:
+        plot_loss_curves(rows, ax=ax_terms, terms=terms, title="unweighted terms")
+    plot_loss_curves(rows, ax=ax_total, terms=["total"], title="weighted total (Eq. 8)")
     fig.savefig(out_dir / "loss_curves.png", dpi=110, bbox_inches="tight")
 
 
