@@ -158,6 +158,7 @@ class Fitter:
         )
         self.checkpoint_id = checkpoint_id
         self._deadline: float | None = None
+        self._memory: dict[str, FitResult] = {}  # fits of this process, by cache key (N shapes cost N fits)
         self.cache_dir = Path(cache_dir) if cache_dir else None
         with torch.no_grad():
             self.train_latents = self.model.latents.weight.detach().clone()
@@ -320,9 +321,12 @@ class Fitter:
         if len(shape.vertices) < 10:
             raise InputError(f"{shape.name or 'input'}: too few points to fit ({len(shape.vertices)})")
         key = self.cache_key(shape, seed)
+        if use_cache and key in self._memory:  # a shape met again in another pair of the same run
+            return self._memory[key]
         if use_cache and self.cache_dir is not None:
             hit = self._load_cached(key, shape)
             if hit is not None:
+                self._memory[key] = hit
                 return hit
         I = self.cfg.infer
         rng = np.random.default_rng(seed)
@@ -364,6 +368,7 @@ class Fitter:
                         n_starts=len(starts))
         if self.cache_dir is not None:
             self._save_cached(key, res)
+        self._memory[key] = res
         return res
 
     @torch.no_grad()

@@ -162,7 +162,12 @@ def test_fit_cache_hit_and_corruption(loaded, test_meshes, mesh_fit, tmp_path):
     files = list(tmp_path.glob("fit-*.npz"))
     assert len(files) == 1
     np.testing.assert_array_equal(first.template_deformed, mesh_fit.template_deformed)
-    hit = f.fit(test_meshes[0])
+    assert f.fit(test_meshes[0]) is first  # the same fitter keeps its fits in memory
+
+    def f_new():  # a new process: only the disk cache can answer
+        return make_fitter(loaded, cache_dir=tmp_path)
+
+    hit = f_new().fit(test_meshes[0])
     assert "cached" in hit.timings
     np.testing.assert_array_equal(hit.template_deformed, first.template_deformed)
     np.testing.assert_array_equal(hit.rotation, first.rotation)
@@ -172,20 +177,20 @@ def test_fit_cache_hit_and_corruption(loaded, test_meshes, mesh_fit, tmp_path):
     raw = bytearray(files[0].read_bytes())
     raw[len(raw) // 2: len(raw) // 2 + 64] = b"\x00" * 64
     files[0].write_bytes(bytes(raw))
-    refit = f.fit(test_meshes[0])
+    refit = f_new().fit(test_meshes[0])
     assert "cached" not in refit.timings
     np.testing.assert_array_equal(refit.template_deformed, first.template_deformed)
-    assert "cached" in f.fit(test_meshes[0]).timings
+    assert "cached" in f_new().fit(test_meshes[0]).timings
     # a truncated file too
     files[0].write_bytes(files[0].read_bytes()[:100])
-    assert "cached" not in f.fit(test_meshes[0]).timings
+    assert "cached" not in f_new().fit(test_meshes[0]).timings
 
 
 def test_fit_cache_keys(loaded, test_meshes, tmp_path):
     small = ("infer.stage1_steps=3", "infer.stage2_steps=3")
     f = make_fitter(loaded, *small, cache_dir=tmp_path)
     f.fit(test_meshes[0])
-    assert "cached" in f.fit(test_meshes[0]).timings
+    assert "cached" in make_fitter(loaded, *small, cache_dir=tmp_path).fit(test_meshes[0]).timings
     # another seed is another fit, not the cached one
     s1 = f.fit(test_meshes[0], seed=1)
     assert "cached" not in s1.timings
