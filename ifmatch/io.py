@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import io as _io
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -402,23 +401,10 @@ def load_points(path: str | os.PathLike) -> Shape:
 # Saving
 # ----------------------------------------------------------------------------------------------------------
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, ``os.replace``)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return p
+    """Write ``data`` to ``path`` atomically (:func:`ifmatch.cache.atomic_write`: temp file, fsync, replace)."""
+    from .cache import atomic_write
+
+    return atomic_write(path, lambda fh: fh.write(data))
 
 
 def _ply_bytes(vertices: np.ndarray, faces: np.ndarray | None = None, normals: np.ndarray | None = None) -> bytes:

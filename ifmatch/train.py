@@ -253,18 +253,9 @@ class StepLoss(nn.Module):
 # ----------------------------------------------------------------------------------------------------------
 def atomic_torch_save(obj: Any, path: Path) -> None:
     """Write ``obj`` to ``path`` so that a kill at any moment leaves either the old file or the new one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    from .cache import atomic_write
+
+    atomic_write(path, lambda fh: torch.save(obj, fh))
 
 
 TEMPLATE_KEYS = ("vertices", "faces", "surface_points", "surface_normals", "surface_face_ids",
