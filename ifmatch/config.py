@@ -374,7 +374,7 @@ def _cpu() -> Config:
                           hyper_hidden=64, hyper_layers=1, dropout=0.2, sdf_dropout=0.0, def_dropout=0.0),
         loss=loss_preset("paper"),
         train=TrainConfig(batch_size=8, epochs=60, lr=3e-4, lr_latent=1e-3, checkpoint_every=100,
-                          log_every=50, num_threads=2, max_minutes=120.0),
+                          log_every=50, num_threads=1, max_minutes=120.0),  # 1 thread: bench train measured 0.64 s/step vs 3.6 s/step with 2 on the shared 2-core machine
         # sized for ~20 s per shape on 2 CPU cores (bench infer): 1,000 points per step, early stopping,
         # two retrieved starts; the paper/upstream run 750 + 1000 steps on 8,000 points on a GPU
         infer=InferConfig(stage1_steps=100, stage1_lr=1e-3, stage2_steps=250, stage2_lr=1e-3, patience=30,
