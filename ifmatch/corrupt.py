@@ -958,16 +958,10 @@ def _resolve_inputs(source: str | os.PathLike | Iterable, split: str) -> tuple[l
     return items, keypoints
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+def _jsonable(x: Any) -> Any:  # one implementation for every JSON record of the package
+    from .io import jsonable
+
+    return jsonable(x)
 
 
 def make_variants(

@@ -418,20 +418,10 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, Path):
-        return str(x)
-    return x
+def _jsonable(x: Any) -> Any:  # one implementation for every JSON record of the package
+    from .io import jsonable
+
+    return jsonable(x)
 
 
 def _plot_curves(path: Path, variant: str, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> Path:

@@ -13,6 +13,7 @@ Every write is atomic: the data go to a temporary file in the destination folder
 from __future__ import annotations
 
 import io as _io
+import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -400,6 +401,23 @@ def load_points(path: str | os.PathLike) -> Shape:
 # ----------------------------------------------------------------------------------------------------------
 # Saving
 # ----------------------------------------------------------------------------------------------------------
+def jsonable(x: Any) -> Any:
+    """``x`` with numpy arrays/scalars, tuples and paths made JSON-serialisable; NaN and inf become None."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (:func:`ifmatch.cache.atomic_write`: temp file, fsync, replace)."""
     from .cache import atomic_write
