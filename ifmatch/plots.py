@@ -306,3 +306,23 @@ def plot_sweep(
     if title:
         ax.set_title(title)
     return fig, ax
+
+
+def show_image(image: np.ndarray, title: str | None = None, width: float = 6, path=None):
+    """Show an image array (what every ``ifmatch.render`` function returns) without axes; optionally save it.
+
+    Showing renders through matplotlib keeps notebooks robust without a display (no pyvista widget, no
+    jupyter backend). Returns ``(fig, ax)``.
+    """
+    import matplotlib.pyplot as plt
+
+    h, w = np.asarray(image).shape[:2]
+    fig, ax = plt.subplots(figsize=(width, width * h / w))
+    ax.imshow(image)
+    ax.axis("off")
+    if title:
+        ax.set_title(title)
+    if path is not None:
+        fig.savefig(path, dpi=80, bbox_inches="tight")
+    plt.show()
+    return fig, ax

@@ -67,7 +67,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import ifmatch
-from ifmatch import baselines, config, geodesics, humans, io, match, metrics, model, render, sampling
+from ifmatch import baselines, config, geodesics, humans, io, match, metrics, model, plots, render, sampling
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -93,15 +93,8 @@ print(f"topology {TOPOLOGY}, {N_TRAIN} train + {N_TEST} test bodies, output in {
 
 # %%
 def show(image, title=None, width=6, path=None):
-    h, w = image.shape[:2]
-    fig, ax = plt.subplots(figsize=(width, width * h / w))
-    ax.imshow(image)
-    ax.axis("off")
-    if title:
-        ax.set_title(title)
-    if path is not None:
-        fig.savefig(path, dpi=80, bbox_inches="tight")
-    plt.show()
+    """`ifmatch.plots.show_image` with this notebook's default width."""
+    plots.show_image(image, title, width, path)
 
 
 # %% [markdown]

@@ -97,16 +97,8 @@ print(f"{TOPOLOGY}: {template.n_vertices} vertices; {N_SURFACE} surface / {N_VOL
 
 # %%
 def show(image, title=None, width=6, path=None):
-    """Show a render (an (H, W, 3) array) without axes; optionally save the figure."""
-    h, w = image.shape[:2]
-    fig, ax = plt.subplots(figsize=(width, width * h / w))
-    ax.imshow(image)
-    ax.axis("off")
-    if title:
-        ax.set_title(title)
-    if path is not None:
-        fig.savefig(path, dpi=80, bbox_inches="tight")
-    plt.show()
+    """`ifmatch.plots.show_image` with this notebook's default width."""
+    plots.show_image(image, title, width, path)
 
 
 # %% [markdown]

@@ -102,16 +102,8 @@ torch.set_num_threads(1 if QUICK else 2)
 
 
 def show(image, title=None, width=7, path=None):
-    """Show an image array (what every ifmatch.render function returns) without axes."""
-    h, w = image.shape[:2]
-    fig, ax = plt.subplots(figsize=(width, width * h / w))
-    ax.imshow(image)
-    ax.axis("off")
-    if title:
-        ax.set_title(title)
-    if path is not None:
-        fig.savefig(path, dpi=80, bbox_inches="tight")
-    plt.show()
+    """`ifmatch.plots.show_image` with this notebook's default width."""
+    plots.show_image(image, title, width, path)
 
 # %% [markdown]
 # **Which model.** In quick mode we train a tiny `quick`-preset model right here. In full mode we use the
