@@ -113,6 +113,23 @@ class NNChamfer:
 
 
 # ----------------------------------------------------------------------------------------------------------
+class EarlyStop:
+    """Keeps the best latent of a stage and says when to stop: after ``patience`` steps without a relative
+    improvement of ``min_delta`` (``patience`` 0 = never stop early). Both stages' losses are non-negative."""
+
+    def __init__(self, z: torch.Tensor, patience: int, min_delta: float):
+        self.best, self.best_z, self.bad = math.inf, z.detach().clone(), 0
+        self.patience, self.min_delta = patience, min_delta
+
+    def update(self, v: float, z: torch.Tensor) -> bool:
+        """Record loss ``v`` of the current ``z``; True when the stage should stop."""
+        if v < self.best * (1 - self.min_delta):
+            self.best, self.best_z, self.bad = v, z.detach().clone(), 0
+            return False
+        self.bad += 1
+        return bool(self.patience) and self.bad >= self.patience
+
+
 def _hash_arrays(*arrays) -> str:
     h = hashlib.sha256()
     for a in arrays:
@@ -222,7 +239,7 @@ class Fitter:
             vp = torch.as_tensor(np.asarray(samples["volume_points"], np.float32))
             vs = torch.as_tensor(np.asarray(samples["volume_sdf"], np.float32))
             knn = sdr.KnnIndex([vp]) if use_sdr else None
-        best, best_z, bad = math.inf, z.detach().clone(), 0
+        stop = EarlyStop(z, I.patience, I.min_delta)
         n = I.n_points
         for it in range(I.stage1_steps):
             if self._past_deadline():
@@ -260,13 +277,9 @@ class Fitter:
             opt.step()
             v = float(total.detach())
             hist.append(v)
-            if v < best - I.min_delta * abs(best if math.isfinite(best) else v):
-                best, best_z, bad = v, z.detach().clone(), 0
-            else:
-                bad += 1
-                if I.patience and bad >= I.patience:  # patience 0 = no early stop (config)
-                    break
-        return best_z, hist
+            if stop.update(v, z):
+                break
+        return stop.best_z, hist
 
     # -- stage 2 -------------------------------------------------------------------------------------------
     def _stage2(self, z: torch.Tensor, target_pts: np.ndarray, rng) -> tuple[torch.Tensor, list]:
@@ -283,7 +296,7 @@ class Fitter:
         ch = NNChamfer(sub, trim=I.chamfer_trim)
         tpl = self._chamfer_points(rng)
         hist: list[float] = []
-        best, best_z, bad = math.inf, z.detach().clone(), 0
+        stop = EarlyStop(z, I.patience, I.min_delta)
         for it in range(I.stage2_steps):
             if self._past_deadline():
                 break
@@ -295,13 +308,9 @@ class Fitter:
             opt.step()
             v = float(a.detach() + b.detach())
             hist.append(v)
-            if v < best * (1 - I.min_delta):
-                best, best_z, bad = v, z.detach().clone(), 0
-            else:
-                bad += 1
-                if I.patience and bad >= I.patience:  # patience 0 = no early stop (config)
-                    break
-        return best_z, hist
+            if stop.update(v, z):
+                break
+        return stop.best_z, hist
 
     # -- public --------------------------------------------------------------------------------------------
     def cache_key(self, shape: Shape, seed: int = 0) -> str:
