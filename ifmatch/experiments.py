@@ -51,7 +51,7 @@ __all__ = [
     "DEFAULT_VARIANTS", "NOISE_SIGMAS", "CLUTTER_FRACTIONS", "TRAINING_SIZES",
     "ablation_config", "train_key", "training_groups", "train_or_reuse", "run_ablations", "read_ablation_table",
     "check_orderings", "render_template_per_ablation", "level_sweep", "noise_sweep", "clutter_sweep",
-    "training_size_sweep", "add_cli",
+    "training_size_sweep", "run_sweeps", "add_cli",
 ]
 
 #: The model trained without the field regularisers (no SDR, smoothness or volume): the surface-only,
@@ -602,6 +602,91 @@ def clutter_sweep(matcher_by_name: Mapping[str, Callable], clean_bodies,
     return level_sweep(matcher_by_name, clean_bodies, "clutter", "fraction", fractions, out_dir, **kw)
 
 
+def run_sweeps(
+    data_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    checkpoint: str | os.PathLike | None = None,
+    *,
+    surface_only_checkpoint: str | os.PathLike | None = None,
+    n_bodies: int = 4,
+    sigmas: Sequence[float] = NOISE_SIGMAS,
+    fractions: Sequence[float] = CLUTTER_FRACTIONS,
+    seed: int = 0,
+    fixed: Mapping[str, Any] | None = None,
+    extra_infer_overrides: Sequence[str] = (),
+    progress: bool = True,
+) -> dict:
+    """Both supplementary §5 sweeps for a trained model, Euclidean NN and (optionally) the surface-only model.
+
+    The first ``n_bodies`` test bodies of ``data_dir`` (a humans folder) are corrupted at every level
+    (:func:`noise_sweep`: 20% outliers + Gaussian noise ``sigmas``; :func:`clutter_sweep`: ``fractions`` of
+    clutter points), consecutive pairs are matched. Fits are cached on disk per method under
+    ``out_dir/fits/`` (a rerun only scores), benchmarks and per-level results under ``out_dir/noise`` and
+    ``out_dir/clutter``.
+
+    Writes ``sweeps.json``, ``sweeps.md`` and the two figures ``noise_sweep.png`` / ``clutter_sweep.png``.
+
+    Returns
+    -------
+    dict: ``noise`` and ``clutter`` (each :func:`level_sweep`'s dict without ``out_dir``), ``bodies``,
+    ``checkpoint``, ``seed``
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .baselines import euclidean_nn
+    from .io import atomic_write_bytes
+    from .match import Matcher
+    from .plots import plot_sweep
+
+    data_dir, out = Path(data_dir), Path(out_dir)
+    split = data_dir / "split.json"
+    if not split.is_file():
+        raise InputError(f"{data_dir} is not a data folder made by `ifmatch data humans` (no split.json)")
+    test = json.loads(split.read_text())["test"]
+    if not 2 <= int(n_bodies) <= len(test):
+        raise InputError(f"n_bodies must be between 2 and {len(test)} (test bodies of {data_dir}), got {n_bodies}")
+    bodies = [data_dir / "meshes" / f"{n}.ply" for n in test[: int(n_bodies)]]
+    out.mkdir(parents=True, exist_ok=True)
+    infer = list(extra_infer_overrides)
+    methods: dict[str, Callable] = {
+        "ifmatch": Matcher(Path(checkpoint) if checkpoint else None, overrides=infer, cache_dir=out / "fits" / "ifmatch")}
+    if surface_only_checkpoint is not None:
+        methods["surface_only"] = Matcher(Path(surface_only_checkpoint), overrides=[*infer, "infer.use_sdr=false"],
+                                          cache_dir=out / "fits" / "surface_only")
+    methods["euclidean"] = euclidean_nn
+    kw = dict(seed=seed, fixed=dict(fixed or {}), progress=progress)
+    noise = noise_sweep(methods, bodies, sigmas=sigmas, out_dir=out / "noise", **kw)
+    clutter = clutter_sweep(methods, bodies, fractions=fractions, out_dir=out / "clutter", **kw)
+    for r in (noise, clutter):
+        r.pop("out_dir", None)
+    fig, ax = plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
+                         ylabel="mean geodesic error x 100", logx=True, title="20% outliers + Gaussian noise on the rest")
+    ax.set_xticks(noise["levels"], [f"{s:g}" for s in noise["levels"]])
+    ax.minorticks_off()
+    fig.savefig(out / "noise_sweep.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    fig, ax = plot_sweep([100 * f for f in clutter["levels"]], clutter["errors"], xlabel="clutter (% of points)",
+                         ylabel="mean geodesic error x 100", title="clutter points")
+    fig.savefig(out / "clutter_sweep.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    result = {"noise": noise, "clutter": clutter, "bodies": [b.stem for b in bodies],
+              "checkpoint": str(methods["ifmatch"].checkpoint), "seed": seed}
+    atomic_write_bytes(out / "sweeps.json", json.dumps(result, indent=1).encode())
+    names = list(methods)
+    rows = [[f"outliers 20% + noise sigma {lv:g}"] + [noise["errors"][m][i] for m in names]
+            for i, lv in enumerate(noise["levels"])]
+    rows += [[f"clutter {100 * lv:g}%"] + [clutter["errors"][m][i] for m in names]
+             for i, lv in enumerate(clutter["levels"])]
+    _write_table(out, "sweeps", ["setting"] + names, rows, "Noise and clutter sweeps: mean geodesic error x 100",
+                 [f"{len(bodies)} held-out bodies of {data_dir} ({', '.join(b.stem for b in bodies)}), "
+                  f"consecutive pairs, seed {seed}; model {result['checkpoint']}.",
+                  "surface_only: the model trained without SDR, smoothness and volume terms, fitted without SDR."])
+    return result
+
+
 # ----------------------------------------------------------------------------------------------------------
 # training-set size
 # ----------------------------------------------------------------------------------------------------------
@@ -710,8 +795,16 @@ def _cli_training_size(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cli_sweeps(args: argparse.Namespace) -> int:
+    run_sweeps(args.data, args.out, args.checkpoint, surface_only_checkpoint=args.surface_only_checkpoint,
+               n_bodies=args.bodies, seed=args.seed, progress=not args.no_progress,
+               extra_infer_overrides=args.infer_overrides)
+    print((Path(args.out) / "sweeps.md").read_text())
+    return 0
+
+
 def add_cli(subparsers: Any) -> None:
-    """``ifmatch experiments {ablations,training-size}``."""
+    """``ifmatch experiments {ablations,training-size,sweeps}``."""
     p = subparsers.add_parser("experiments", help="the supplementary's ablations and training-size sweep",
                               description="Supplementary experiments (resumable: finished trainings are reused).")
     sub = p.add_subparsers(dest="experiment", required=True)
@@ -736,3 +829,15 @@ def add_cli(subparsers: Any) -> None:
     common(t, ("remeshed", "outliers_noise", "missing_parts"))
     t.add_argument("--sizes", default=",".join(str(s) for s in TRAINING_SIZES))
     t.set_defaults(func=_cli_training_size)
+    w = sub.add_parser("sweeps", help="noise and clutter sweeps of a trained model (sweeps.md, two figures)")
+    w.add_argument("--data", required=True, type=Path, help="humans folder (`ifmatch data humans`): its test bodies")
+    w.add_argument("--out", required=True, type=Path, help="output folder (benchmarks, fits, table, figures)")
+    w.add_argument("--checkpoint", type=Path, default=None, help="model (default: the shipped one)")
+    w.add_argument("--surface-only-checkpoint", type=Path, default=None,
+                   help="also sweep the surface-only template model")
+    w.add_argument("--bodies", type=int, default=4, help="number of test bodies (consecutive pairs)")
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--set", dest="infer_overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="inference override for the learned matchers (repeatable)")
+    w.add_argument("--no-progress", action="store_true")
+    w.set_defaults(func=_cli_sweeps)

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from _fixtures import humans_dir  # noqa: F401  (session fixture: 6 train + 2 test anny bodies)
+from _fixtures import humans_dir, quick_run, train_set  # noqa: F401  (session fixtures: anny bodies, a quick model)
 from ifmatch import experiments as ex
 from ifmatch.config import LOSS_WEIGHTS, apply_overrides, get_preset
 from ifmatch.errors import InputError
@@ -192,6 +192,28 @@ def test_clutter_and_noise_sweeps_on_fake_matchers(humans_dir, tmp_path):  # noq
         ex.level_sweep({"c": constant}, humans_dir, "clutter", "fraction", [])
 
 
+@pytest.mark.slow
+def test_run_sweeps_writes_table_figures_and_reuses_fits(humans_dir, quick_run, tmp_path):  # noqa: F811
+    out = tmp_path / "sw"
+    kw = dict(n_bodies=2, sigmas=(0.01, 0.05), fractions=(0.1,), fixed={"n_points": 200},
+              extra_infer_overrides=TINY_INFER, progress=False)
+    res = ex.run_sweeps(humans_dir, out, quick_run["ckpt"], surface_only_checkpoint=quick_run["ckpt"], **kw)
+    assert set(res["noise"]["errors"]) == {"ifmatch", "surface_only", "euclidean"}
+    assert res["noise"]["levels"] == [0.01, 0.05] and res["clutter"]["levels"] == [0.1]
+    assert all(np.isfinite(y) for r in (res["noise"], res["clutter"]) for ys in r["errors"].values() for y in ys)
+    for f in ("sweeps.json", "sweeps.md", "noise_sweep.png", "clutter_sweep.png"):
+        assert (out / f).is_file(), f
+    md = (out / "sweeps.md").read_text()
+    assert "clutter 10%" in md and "noise sigma 0.05" in md
+    n_fits = len(list((out / "fits").rglob("*.npz")))
+    assert n_fits > 0
+    again = ex.run_sweeps(humans_dir, out, quick_run["ckpt"], **kw)  # cached fits: same numbers, no new fit
+    assert again["noise"]["errors"]["ifmatch"] == pytest.approx(res["noise"]["errors"]["ifmatch"])
+    assert len(list((out / "fits").rglob("*.npz"))) == n_fits
+    with pytest.raises(InputError, match="n_bodies"):
+        ex.run_sweeps(humans_dir, out, quick_run["ckpt"], n_bodies=99)
+
+
 def test_training_size_sweep_rejects_too_large_sizes(humans_dir, tmp_path):  # noqa: F811
     with pytest.raises(InputError, match="training bodies"):
         ex.training_size_sweep(humans_dir, tmp_path, tmp_path / "o", sizes=(1000,), preset="quick")
@@ -222,3 +244,5 @@ def test_cli_parser_builds():
     args = p.parse_args(["experiments", "ablations", "--data", "d", "--bench", "b", "--out", "o", "--names",
                          "ours,wo_surf", "--preset", "quick"])
     assert args.func is ex._cli_ablations and args.names == "ours,wo_surf"
+    args = p.parse_args(["experiments", "sweeps", "--data", "d", "--out", "o", "--bodies", "3"])
+    assert args.func is ex._cli_sweeps and args.bodies == 3 and args.checkpoint is None
