@@ -51,7 +51,7 @@ __all__ = [
     "DEFAULT_VARIANTS", "NOISE_SIGMAS", "CLUTTER_FRACTIONS", "TRAINING_SIZES",
     "ablation_config", "train_key", "training_groups", "train_or_reuse", "run_ablations", "read_ablation_table",
     "check_orderings", "render_template_per_ablation", "level_sweep", "noise_sweep", "clutter_sweep",
-    "training_size_sweep", "run_sweeps", "add_cli",
+    "training_size_sweep", "plot_training_size", "run_sweeps", "add_cli",
 ]
 
 #: The model trained without the field regularisers (no SDR, smoothness or volume): the surface-only,
@@ -631,9 +631,6 @@ def run_sweeps(
     dict: ``noise`` and ``clutter`` (each :func:`level_sweep`'s dict without ``out_dir``), ``bodies``,
     ``checkpoint``, ``seed``
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .baselines import euclidean_nn
@@ -768,7 +765,32 @@ def training_size_sweep(
     _write_table(out, "training_size", header, rows, "Mean geodesic error x 100 versus training-set size",
                  [f"preset {preset!r}, seed {seed}; surface_only = training with {', '.join(SURFACE_ONLY_OVERRIDES)}, "
                   "tested without SDR (the 3D-CODED-like template baseline)."])
+    import matplotlib.pyplot as plt
+
+    fig = plot_training_size(result)
+    fig.savefig(out / "training_size.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
     return result
+
+
+def plot_training_size(result: Mapping[str, Any]):
+    """One panel per variant: error x 100 against the number of training bodies, one line per method.
+
+    ``result`` is :func:`training_size_sweep`'s dict (or ``training_size.json`` read back). Returns the figure.
+    """
+    import matplotlib.pyplot as plt
+
+    from .plots import plot_sweep
+
+    variants = list(result["variants"])
+    fig, axes = plt.subplots(1, len(variants), figsize=(4 * len(variants), 3.2), squeeze=False)
+    for ax, v in zip(axes[0], variants):
+        plot_sweep(result["sizes"], result["errors"][v], ax=ax, xlabel="training bodies",
+                   ylabel="mean geodesic error x 100", logx=True, title=v)
+        ax.set_xticks(result["sizes"], [str(n) for n in result["sizes"]])
+        ax.minorticks_off()
+    fig.tight_layout()
+    return fig
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -230,7 +230,8 @@ def test_training_size_sweep_tiny(humans_dir, tiny_bench, tmp_path):  # noqa: F8
     for m in ("ifmatch", "surface_only"):
         assert len(res["errors"]["noisy_cloud"][m]) == 2
         assert all(np.isfinite(res["errors"]["noisy_cloud"][m]))
-    assert (out / "training_size.md").is_file()
+    assert (out / "training_size.md").is_file() and (out / "training_size.png").is_file()
+    assert len(ex.plot_training_size(res).axes) == 1
     assert len(list(out.glob("n*/*/last.pt"))) == 4
     again = ex.training_size_sweep(humans_dir, tiny_bench, out, sizes=(2,), **kw)
     assert again["errors"]["noisy_cloud"]["ifmatch"][0] == pytest.approx(res["errors"]["noisy_cloud"]["ifmatch"][0])
