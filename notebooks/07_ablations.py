@@ -51,11 +51,13 @@
 #   the numbers to mean anything; the notebook shows the machinery, and the ordering check says honestly
 #   how much of the paper's table such a run reproduces.
 # * **full** (default): every ablation, paper and fidelity (12 rows, 9 distinct trainings), with the `cpu`
-#   preset on 500 bodies; each training is capped at 2 h on 2 CPU cores, so about **18 h of training** plus
-#   about 3–4 h of evaluation (20 test bodies, two variants, 12 matchers) and ~20 min to generate and
-#   preprocess the bodies. Finished trainings are reused when the notebook is rerun, killed ones resumed;
-#   the same study runs from the shell as `ifmatch experiments ablations --preset cpu ...`. On a GPU with
-#   the `paper` preset each training is hours, not minutes.
+#   preset on the 500 bodies of `data/humans_cpu`, evaluated on `data/bench4` (4 held-out bodies, re-meshed
+#   and noisy point cloud), the folders the README's recipe makes. Each training is 3,780 steps, about 25 min
+#   alone on 2 CPU cores (40 min when two share the machine): about **4–6 h of training** plus ~3 min of
+#   fitting per row. `data_scripts/ablations_cpu.sh` runs the same study from the shell, one row per call,
+#   into `results/ablations_cpu`; this notebook reuses its finished trainings and cached fits (then it takes
+#   minutes), resumes killed ones, and trains the rest. `IFMATCH_ABLATIONS=ours,wo_surf,...` restricts it to
+#   a subset. Without those folders it makes its own data (20 test bodies; add ~20 min).
 #
 # ## What is simplified
 # * Synthetic anny bodies stand in for SHREC'19 and FAUST; the benchmark variants `remeshed` (a mesh) and
@@ -114,10 +116,18 @@ if QUICK:
     shutil.rmtree(OUT, ignore_errors=True)
 OUT.mkdir(parents=True, exist_ok=True)
 NAMES = list(experiments.PAPER_ABLATIONS) if QUICK else list(experiments.ABLATIONS)
+if os.environ.get("IFMATCH_ABLATIONS"):  # a subset, e.g. the rows whose trainings have finished
+    NAMES = os.environ["IFMATCH_ABLATIONS"].split(",")
 N_TRAIN, N_TEST = (8, 3) if QUICK else (CFG.data.n_train, CFG.data.n_test)
-TRAIN_BUDGET = ["train.max_steps=40", "train.max_minutes=none"] if QUICK else []
+# no wall-time cap: every row of the table sees the same number of steps, however loaded the machine is
+TRAIN_BUDGET = ["train.max_steps=40", "train.max_minutes=none"] if QUICK else ["train.max_minutes=none"]
 VARIANTS = list(experiments.DEFAULT_VARIANTS)
-print(f"preset {PRESET}, {len(NAMES)} ablations, {N_TRAIN} train + {N_TEST} test bodies, variants {VARIANTS}")
+# Full mode uses the project's folders when `data_scripts/ablations_cpu.sh` made them (same data, benchmark and
+# study folder, so its finished trainings and cached fits are reused); otherwise it makes its own below.
+DATA, BENCH, STUDY = OUT / "humans", OUT / "bench", OUT / "study"
+if not QUICK and Path("../data/humans_cpu/split.json").is_file() and Path("../data/bench4/variants.json").is_file():
+    DATA, BENCH, STUDY = Path("../data/humans_cpu"), Path("../data/bench4"), Path("../results/ablations_cpu")
+print(f"preset {PRESET}, {len(NAMES)} ablations, variants {VARIANTS}, data {DATA}, study {STUDY}")
 
 # %% [markdown]
 # ## 2. The ablations as data
@@ -151,9 +161,11 @@ assert any({"ours", "te_wo_sdr", "wo_chamfer"} <= set(m) for m in groups.values(
 # benchmark variants of the test bodies.
 
 # %%
-humans.make_humans(OUT / "humans", N_TRAIN, N_TEST, seed=SEED, topology=CFG.data.topology, progress=False)
-entries = corrupt.make_variants(OUT / "humans", OUT / "bench", SEED, variants=VARIANTS)
-test_names = json.loads((OUT / "humans" / "split.json").read_text())["test"]
+if DATA == OUT / "humans":
+    humans.make_humans(DATA, N_TRAIN, N_TEST, seed=SEED, topology=CFG.data.topology, progress=False)
+    corrupt.make_variants(DATA, BENCH, SEED, variants=VARIANTS)
+entries = [e for e in json.loads((BENCH / "variants.json").read_text())["entries"] if e["variant"] in VARIANTS]
+test_names = sorted({e["shape"] for e in entries})
 print(f"{len(entries)} benchmark shapes; test bodies {test_names}")
 
 # %% [markdown]
@@ -164,11 +176,11 @@ print(f"{len(entries)} benchmark shapes; test bodies {test_names}")
 
 # %%
 t0 = time.perf_counter()
-table = experiments.run_ablations(OUT / "humans", OUT / "bench", OUT / "study", preset=PRESET, names=NAMES,
+table = experiments.run_ablations(DATA, BENCH, STUDY, preset=PRESET, names=NAMES,
                                   seed=SEED, extra_train_overrides=TRAIN_BUDGET, progress=False, variants=VARIANTS)
 print(f"study: {time.perf_counter() - t0:.0f} s")
 get_ipython().run_line_magic("matplotlib", "inline")  # train.train switched matplotlib to Agg: back inline
-display(Markdown((OUT / "study" / "ablations.md").read_text()))
+display(Markdown((STUDY / "ablations.md").read_text()))
 
 # %%
 assert [r["name"] for r in table] == NAMES
@@ -235,7 +247,7 @@ display(Markdown("\n".join(lines)))
 n_hold = sum(c["holds"] for c in checks["err_mean"].values() if c["kind"] == "claim")
 n_all = sum(c["kind"] == "claim" for c in checks["err_mean"].values())
 print(f"{n_hold}/{n_all} of the paper's ordering statements hold on the mean error of this run")
-assert n_all >= 5  # every statement could be checked (all paper ablations ran)
+assert n_all >= 5 or set(NAMES) < set(experiments.PAPER_ABLATIONS)  # every statement checked when all ran
 
 # %% [markdown]
 # ## 7. The reconstructed template per ablation
@@ -245,9 +257,9 @@ assert n_all >= 5  # every statement could be checked (all paper ablations ran)
 # happen. (The paper reports SDR giving a visibly smoother reconstruction.)
 
 # %%
-shape = io.load_mesh(OUT / "humans" / "meshes" / f"{test_names[0]}.ply")
+shape = io.load_mesh(DATA / "meshes" / f"{test_names[0]}.ply")
 fig, deformed = experiments.render_template_per_ablation(
-    OUT / "study", shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
+    STUDY, shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
     path=OUT / "template_per_ablation.png", ncols=4, window_size=(220, 330) if QUICK else (300, 450))
 plt.show()
 
