@@ -39,12 +39,15 @@
 #   topology, a tiny quick-preset model trained here for 60 steps (~20 s), 5 variants, ifmatch and Euclidean
 #   NN, sweeps at the supplementary's levels on 2,000-point clouds. About 2–3 minutes on 2 CPU cores.
 #   **The numbers are not meaningful**: the model has seen 60 steps of 8 bodies.
-# * **full** (default): the shipped cpu-preset model (`ifmatch.match.default_checkpoint()`) on 20 held-out
-#   bodies, every variant of `ifmatch.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only), sweeps
-#   on 10 bodies. Estimate on 2 CPU cores: a cpu-preset fit is ~20–60 s, so the table (20 bodies x 11
-#   variants = 220 fits) is about 2–3 h, ZoomOut adds ~15 min, the two sweeps (9 levels x 10 bodies = 90 fits)
-#   about 1 h: **4–5 hours** in all (minutes on a GPU). If the shipped model is not there, full mode falls back
-#   to a labelled stand-in trained here with the quick preset (a few minutes).
+# * **full** (default): the shipped cpu-preset model (`ifmatch.match.default_checkpoint()`), every variant of
+#   `ifmatch.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only) + the surface-only template model
+#   when its checkpoint is there. When the README's recipe has made the project's folders, full mode uses
+#   them: the 4 held-out bodies of `data/bench4` (the README's table: 10 variants x 4 bodies = 40 fits of
+#   ~15-30 s each, so ~20-40 min on 2 CPU cores with the surface-only model) and the sweeps of
+#   `ifmatch experiments sweeps` in `results/sweeps_cpu` (cached fits are reused: seconds; ~20 min if not
+#   there). Without them it makes 20 bodies here and sweeps 10 of them: **4–5 hours** on 2 CPU cores
+#   (minutes on a GPU). If the shipped model is not there, full mode falls back to a labelled stand-in
+#   trained here with the quick preset (a few minutes).
 #
 # ## What is simplified
 # * Bodies are synthetic anny humans (shared topology = exact ground truth), not FAUST or SHREC'19, so
@@ -105,7 +108,18 @@ SWEEP_BODIES = N_TEST if QUICK else 10
 SWEEP_POINTS = {"n_points": 2000} if QUICK else {}
 NOISE_SIGMAS = experiments.NOISE_SIGMAS
 CLUTTER_FRACTIONS = experiments.CLUTTER_FRACTIONS
-print(f"{N_TEST} test bodies, variants {VARIANTS}, output in {OUT.resolve()}")
+DATA, BENCH, SWEEPS = OUT / "humans", OUT / "bench", OUT / "sweeps"
+SURFACE_ONLY = None
+# Full mode uses the project's folders when the README's recipe made them (data/humans_cpu, its 4-body
+# benchmark data/bench4, the sweeps of `ifmatch experiments sweeps` in results/sweeps_cpu, whose cached fits
+# are reused); otherwise it makes its own 20-body data set here.
+PROJECT = not QUICK and all(Path(p).is_file() for p in ("../data/humans_cpu/split.json", "../data/bench4/variants.json"))
+if PROJECT:
+    DATA, BENCH, SWEEPS = Path("../data/humans_cpu"), Path("../data/bench4"), Path("../results/sweeps_cpu")
+    N_TEST = SWEEP_BODIES = 4
+    if Path("../runs/cpu_surface_only_seed0/last.pt").is_file():
+        SURFACE_ONLY = Path("../runs/cpu_surface_only_seed0/last.pt")  # the surface-only template baseline
+print(f"{N_TEST} test bodies, variants {VARIANTS}, data {DATA}, benchmark {BENCH}, output in {OUT.resolve()}")
 
 # %% [markdown]
 # ## 2. The model
@@ -121,8 +135,9 @@ except errors.InputError as exc:
     CKPT = None
 STAND_IN = CKPT is None
 N_TRAIN = 8 if STAND_IN else 1  # the shipped model brings its own training; the humans folder needs >= 1
-humans.make_humans(OUT / "humans", N_TRAIN, N_TEST, seed=SEED, topology=TOPOLOGY, progress=False)
-split = json.loads((OUT / "humans" / "split.json").read_text())
+if not PROJECT:
+    humans.make_humans(DATA, N_TRAIN, N_TEST, seed=SEED, topology=TOPOLOGY, progress=False)
+split = json.loads((DATA / "split.json").read_text())
 print("test bodies:", split["test"])
 
 # %% [markdown]
@@ -133,7 +148,7 @@ print("test bodies:", split["test"])
 if STAND_IN:
     cfg = config.apply_overrides(config.get_preset("quick"),
                                  ["train.max_steps=60" if QUICK else "train.max_steps=400", "train.max_minutes=none"])
-    data = train.load_training_set(OUT / "humans", cfg, progress=False)
+    data = train.load_training_set(DATA, cfg, progress=False)
     summary = train.train(cfg, data, OUT / "stand_in", progress=False)
     CKPT = OUT / "stand_in" / "last.pt"
     print(f"STAND-IN model (quick preset): {summary['steps']} steps in {summary['seconds']:.0f} s, "
@@ -149,8 +164,9 @@ print("checkpoint:", CKPT)
 # of the normalised shape (noise 0.01 ≈ 9 mm on a 1.8 m body).
 
 # %%
-BENCH = OUT / "bench"
-entries = corrupt.make_variants(OUT / "humans", BENCH, SEED, variants=VARIANTS)
+if not PROJECT:
+    corrupt.make_variants(DATA, BENCH, SEED, variants=VARIANTS)
+entries = [e for e in json.loads((BENCH / "variants.json").read_text())["entries"] if e["variant"] in VARIANTS]
 for v in VARIANTS:
     e = next(x for x in entries if x["variant"] == v)
     n_bad = int((np.load(BENCH / e["gt"]) < 0).sum())
@@ -172,8 +188,11 @@ matcher = match.Matcher(CKPT, cache_dir=OUT / "fits")
 methods = {MODEL_LABEL: matcher, "euclidean": baselines.euclidean_nn}
 if not QUICK:
     methods["zoomout"] = baselines.zoomout
+if SURFACE_ONLY is not None:
+    methods["surface_only"] = match.Matcher(SURFACE_ONLY, overrides=["infer.use_sdr=false"],
+                                            cache_dir=OUT / "fits_surface_only")
 t0 = time.perf_counter()
-res = evaluate.evaluate_benchmark(BENCH, methods, OUT / "results", clean_dir=OUT / "humans", progress=False,
+res = evaluate.evaluate_benchmark(BENCH, methods, OUT / "results", clean_dir=DATA, progress=False,
                                   seed=SEED, notes=[f"model: {MODEL_LABEL}, checkpoint {CKPT.name}"])
 print(f"benchmark: {time.perf_counter() - t0:.0f} s")
 display(Markdown((OUT / "results" / "table.md").read_text()))
@@ -233,13 +252,19 @@ assert any(f is not None for f in flags.values()), "clutter/outlier variants mus
 # the Gaussian noise on the other 80%. `experiments.noise_sweep` writes one benchmark per level and scores
 # every method on it. The learned matcher fits every noisy body afresh (new geometry, new fit).
 
+# `experiments.run_sweeps` (the command `ifmatch experiments sweeps`) runs both sweeps for a checkpoint, Euclidean
+# NN and, when given, the surface-only model, with fits cached on disk: run here, it also computes the
+# clutter sweep of section 7.
+
 # %%
-sweep_bodies = [OUT / "humans" / "meshes" / f"{n}.ply" for n in split["test"][:SWEEP_BODIES]]
-sweep_methods = {MODEL_LABEL: matcher, "euclidean": baselines.euclidean_nn}
 t0 = time.perf_counter()
-noise = experiments.noise_sweep(sweep_methods, sweep_bodies, sigmas=NOISE_SIGMAS, out_dir=OUT / "noise_sweep",
-                                seed=SEED, fixed=SWEEP_POINTS)
-print(f"noise sweep: {time.perf_counter() - t0:.0f} s")
+sweeps = experiments.run_sweeps(DATA, SWEEPS, CKPT, surface_only_checkpoint=SURFACE_ONLY, n_bodies=SWEEP_BODIES,
+                                sigmas=NOISE_SIGMAS, fractions=CLUTTER_FRACTIONS, seed=SEED, fixed=SWEEP_POINTS,
+                                progress=False)
+print(f"both sweeps: {time.perf_counter() - t0:.0f} s")
+noise, clut = sweeps["noise"], sweeps["clutter"]
+for r in (noise, clut):  # the stand-in keeps its label
+    r["errors"] = {(MODEL_LABEL if m == "ifmatch" else m): ys for m, ys in r["errors"].items()}
 for m, ys in noise["errors"].items():
     print(f"{m:26s}", "  ".join(f"{s:g}: {y:5.2f}" for s, y in zip(noise["levels"], ys)))
 
@@ -257,7 +282,7 @@ plt.show()
 
 # %%
 for s in noise["levels"]:
-    idx = json.loads((OUT / "noise_sweep" / f"outliers_noise_noise_sigma_{s:g}" / "bench" / "variants.json").read_text())
+    idx = json.loads((SWEEPS / "noise" / f"outliers_noise_noise_sigma_{s:g}" / "bench" / "variants.json").read_text())
     assert all(e["params"]["noise_sigma"] == s for e in idx["entries"])
 assert all(np.isfinite(y) for ys in noise["errors"].values() for y in ys)
 slope = {m: (ys[-1] - ys[0]) for m, ys in noise["errors"].items()}
@@ -270,10 +295,6 @@ print("error increase from the lowest to the highest noise level:", {m: round(s,
 # target is charged through that point's nearest clean vertex.
 
 # %%
-t0 = time.perf_counter()
-clut = experiments.clutter_sweep(sweep_methods, sweep_bodies, fractions=CLUTTER_FRACTIONS,
-                                 out_dir=OUT / "clutter_sweep", seed=SEED, fixed=SWEEP_POINTS)
-print(f"clutter sweep: {time.perf_counter() - t0:.0f} s")
 for m, ys in clut["errors"].items():
     print(f"{m:26s}", "  ".join(f"{s:g}: {y:5.2f}" for s, y in zip(clut["levels"], ys)))
 fig, ax = plots.plot_sweep([100 * f for f in clut["levels"]], clut["errors"], xlabel="clutter (% of points)",
