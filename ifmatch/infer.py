@@ -157,11 +157,11 @@ class Fitter:
 
     def __init__(self, model, cfg, template: dict, *, dense_template: np.ndarray | None = None,
                  checkpoint_id: str = "", cache_dir: Path | None = None):
+        from .nets import set_test_time_dropout
+
         self.model = model.eval()
-        if getattr(cfg.model, "test_time_dropout", False):
-            for m in self.model.modules():
-                if isinstance(m, torch.nn.Dropout):
-                    m.train()
+        # the config decides, not how the model was built: a Matcher override reaches an already loaded model
+        set_test_time_dropout(self.model, bool(getattr(cfg.model, "test_time_dropout", False)))
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.cfg = cfg
@@ -322,6 +322,8 @@ class Fitter:
         h.update(f"seed={int(seed)}".encode())
         h.update(self.checkpoint_id.encode())
         h.update(json.dumps(to_dict(self.cfg)["infer"], sort_keys=True).encode())
+        if self.cfg.model.test_time_dropout:  # only then, so that keys of fits without it stay as they were
+            h.update(b"test_time_dropout")
         h.update(_hash_arrays(self.dense.numpy()).encode())
         return h.hexdigest()[:24]
 

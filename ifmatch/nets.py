@@ -30,7 +30,7 @@ from .errors import InputError
 
 __all__ = [
     "siren_init_", "relu_init_", "bias_init_", "init_target_layer_", "mlp_layer_shapes", "batched_mlp",
-    "Dropout", "BatchedMLP", "HyperHead", "HyperNetwork", "ACTIVATIONS",
+    "Dropout", "set_test_time_dropout", "BatchedMLP", "HyperHead", "HyperNetwork", "ACTIVATIONS",
 ]
 
 ACTIVATIONS = ("sine", "relu")
@@ -175,6 +175,16 @@ class Dropout(nn.Module):
 
     def extra_repr(self) -> str:
         return f"p={self.p}, always={self.always}"
+
+
+def set_test_time_dropout(module: nn.Module, on: bool) -> int:
+    """Switch test-time dropout of every :class:`Dropout` inside ``module``; returns how many were set."""
+    n = 0
+    for m in module.modules():
+        if isinstance(m, Dropout):
+            m.always = bool(on)
+            n += 1
+    return n
 
 
 class BatchedMLP(nn.Module):

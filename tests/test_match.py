@@ -122,6 +122,18 @@ def test_matcher_on_test_bodies(matcher, humans_dir, split):
     assert len(np.unique(p2p)) > 0.05 * len(b.vertices)
 
 
+def test_test_time_dropout_override_reaches_the_loaded_model(quick_run, humans_dir, split):  # noqa: F811
+    from ifmatch.nets import Dropout
+
+    def flags(m):
+        return [d.always for d in m.fitter.model.modules() if isinstance(d, Dropout)]
+
+    off, on = Matcher(quick_run["ckpt"]), Matcher(quick_run["ckpt"], overrides=["model.test_time_dropout=true"])
+    assert flags(on) and all(flags(on)) and not any(flags(off))
+    shape = _mesh(humans_dir, split["test"][0])
+    assert on.fitter.cache_key(shape) != off.fitter.cache_key(shape)  # a cached fit without dropout is not reused
+
+
 def test_matcher_beats_a_random_map_on_training_bodies(matcher, humans_dir, split):
     """Shapes the model saw, same topology: vertex i of the source corresponds to vertex i of the target.
 

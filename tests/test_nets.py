@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from ifmatch.errors import InputError
 from ifmatch.nets import (
     BatchedMLP, Dropout, HyperHead, HyperNetwork, batched_mlp, bias_init_, init_target_layer_, mlp_layer_shapes,
-    relu_init_, siren_init_,
+    relu_init_, set_test_time_dropout, siren_init_,
 )
 
 
@@ -175,6 +175,17 @@ def test_hyperhead_dropout_follows_mode_and_test_time_flag():
     assert torch.equal(head(z), head(z))
     tt = HyperHead(8, 16, 1, 10, dropout=0.2, test_time_dropout=True).eval()
     assert not torch.equal(tt(z), tt(z))
+
+
+def test_set_test_time_dropout_switches_a_built_module():
+    torch.manual_seed(0)
+    z = torch.randn(2, 8)
+    head = HyperHead(8, 16, 1, 10, dropout=0.2).eval()
+    assert torch.equal(head(z), head(z))
+    assert set_test_time_dropout(head, True) >= 1
+    assert not torch.equal(head(z), head(z))  # on in eval mode, as the public code runs at test time
+    set_test_time_dropout(head, False)
+    assert torch.equal(head(z), head(z))
 
 
 def test_batched_mlp_module_dropout():
