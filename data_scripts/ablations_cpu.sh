@@ -16,7 +16,12 @@ if [ ${#NAMES[@]} -eq 0 ]; then
     NAMES=(ours te_wo_sdr wo_chamfer test_time_dropout wo_field_reg wo_sdfnet tr_te_wo_sdr wo_surf
            sdr_kernel_linear volume_displacement def_activation_sine loss_upstream)
 fi
+failed=()
 for n in "${NAMES[@]}"; do
     echo "=== $n $(date -Is)"
-    ifmatch experiments ablations "${COMMON[@]}" --names "$n" --no-progress
+    ifmatch experiments ablations "${COMMON[@]}" --names "$n" --no-progress || failed+=("$n")
 done
+if [ ${#failed[@]} -gt 0 ]; then
+    echo "failed: ${failed[*]} (rerun them; finished trainings are reused)" >&2
+    exit 1
+fi
