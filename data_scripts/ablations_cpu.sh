@@ -5,7 +5,8 @@
 # evaluated on data/bench4 (re-meshed, noisy cloud) on its own, so the script can be split over cores and
 # stopped at any time: finished trainings and fits are reused, a killed training resumes. The "ours" and
 # "w/o field regularisers" rows reuse the shipped model's and the surface-only baseline's runs when their
-# checkpoints are copied in first (same config; see README). The last call writes the whole table.
+# checkpoints are copied in first (same config; see README). A last call writes the table of all the rows asked
+# for into results/ablations_cpu/ablations.md (nothing is trained or fitted again then).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -25,3 +26,6 @@ if [ ${#failed[@]} -gt 0 ]; then
     echo "failed: ${failed[*]} (rerun them; finished trainings are reused)" >&2
     exit 1
 fi
+# the whole table in one call: every training is reused and every fit read from its cache
+echo "=== table $(date -Is)"
+ifmatch experiments ablations "${COMMON[@]}" --names "$(IFS=,; echo "${NAMES[*]}")" --no-progress
