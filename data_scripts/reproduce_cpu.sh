@@ -26,3 +26,33 @@ ifmatch evaluate --benchmark data/bench6 --surface-only-checkpoint runs/cpu_surf
     --methods surface_only --out results/bench6_surface_only
 python data_scripts/merge_tables.py results/bench6_ifmatch/results.json \
     results/bench6_surface_only/results.json --out results/bench6_table.md
+
+# 5. the README's 4-body table (data/test4, data/bench4), the spread over a second training seed
+python data_scripts/subset_split.py data/humans_cpu data/test4 -n 4
+ifmatch data variants --data data/test4 --out data/bench4 --seed 0
+ifmatch evaluate --benchmark data/bench4 --checkpoint ifmatch/assets/model_cpu.pt \
+    --methods ifmatch,euclidean,zoomout --out results/bench4_ifmatch
+ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
+    --methods surface_only --out results/bench4_surface_only
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --set train.seed=1 --set train.max_minutes=none
+ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed1/last.pt --methods ifmatch --out results/bench4_seed1
+python data_scripts/seed_spread.py results/bench4_ifmatch/results.json results/bench4_seed1/results.json \
+    --labels "seed 0 (shipped),seed 1" --out results/seed_spread.md
+
+# 6. inference choice on an independent validation stream (seed 101), never on the test bodies
+python data_scripts/select_on_validation.py
+
+# 7. ablations (the two existing runs are copied in: same config; the folder names are the config hashes that
+#    ifmatch.experiments.training_groups(None, "cpu", ["train.seed=0", "train.max_minutes=none"]) prints),
+#    training size, sweeps
+mkdir -p results/ablations_cpu/ours-46e69420 results/ablations_cpu/wo_field_reg-dd3369b7
+cp -n runs/cpu_seed0/last.pt results/ablations_cpu/ours-46e69420/
+cp -n runs/cpu_surface_only_seed0/last.pt results/ablations_cpu/wo_field_reg-dd3369b7/
+bash data_scripts/ablations_cpu.sh
+mkdir -p results/training_size_cpu/n500/ifmatch-46e69420 results/training_size_cpu/n500/surface_only-dd3369b7
+cp -n runs/cpu_seed0/last.pt results/training_size_cpu/n500/ifmatch-46e69420/
+cp -n runs/cpu_surface_only_seed0/last.pt results/training_size_cpu/n500/surface_only-dd3369b7/
+ifmatch experiments training-size --data data/humans_cpu --bench data/bench4 --out results/training_size_cpu \
+    --preset cpu --sizes 100,500 --seed 0 --set train.max_minutes=none
+ifmatch experiments sweeps --data data/humans_cpu --out results/sweeps_cpu \
+    --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt --bodies 4 --seed 0
