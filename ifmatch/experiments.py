@@ -51,7 +51,8 @@ __all__ = [
     "DEFAULT_VARIANTS", "NOISE_SIGMAS", "CLUTTER_FRACTIONS", "TRAINING_SIZES",
     "ablation_config", "train_key", "training_groups", "train_or_reuse", "run_ablations", "read_ablation_table",
     "check_orderings", "render_template_per_ablation", "level_sweep", "noise_sweep", "clutter_sweep",
-    "training_size_sweep", "plot_training_size", "run_sweeps", "add_cli",
+    "training_size_sweep", "merge_training_size", "write_training_size", "plot_training_size", "run_sweeps",
+    "add_cli",
 ]
 
 #: The model trained without the field regularisers (no SDR, smoothness or volume): the surface-only,
@@ -702,6 +703,7 @@ def training_size_sweep(
     pairs: str | int = "consecutive",
     progress: bool = True,
     device: str = "cpu",
+    clean_dir: str | os.PathLike | None = None,
 ) -> dict:
     """Error versus number of training bodies, for ifmatch and the surface-only template baseline.
 
@@ -711,10 +713,16 @@ def training_size_sweep(
     reused and killed runs resumed, so the sweep can be stopped and restarted. The preset's budget applies
     to every run (with a wall-time cap the larger sets see fewer epochs: say so when reporting).
 
+    ``clean_dir`` (default ``data_dir``) is the humans folder whose test bodies ``bench_dir`` was made from, for
+    the ground truth: a larger training folder of the same seed has the same test bodies under other names
+    (``tr_reg_<n_train + i>``), so a benchmark made once can score sweeps over several folders; combine their
+    results with :func:`merge_training_size`.
+
     Returns
     -------
     dict: ``sizes``, ``variants``, ``methods``, ``errors`` ({variant: {method: [error x 100 per size]}}),
-    ``train_seconds`` ({method: [s per size]}); also written to ``out_dir/training_size.json`` / ``.md``.
+    ``train_seconds`` ({method: [s per size]}), ``data_dirs`` (the training folder of each size); also written
+    to ``out_dir/training_size.json`` / ``.md`` / ``.csv`` / ``.png``.
     """
     from .config import apply_overrides, config_hash, get_preset
     from .evaluate import evaluate_benchmark
@@ -748,29 +756,74 @@ def training_size_sweep(
             train_s[m].append(float(r["summary"].get("seconds") or float("nan")))
             infer = [*extra_infer_overrides] + (["infer.use_sdr=false"] if m == "surface_only" else [])
             matchers[m] = Matcher(r["checkpoint"], overrides=infer, cache_dir=out / f"n{n}" / "fits" / m)
-        res = evaluate_benchmark(bench_dir, matchers, out / f"n{n}" / "eval", clean_dir=data_dir, pairs=pairs,
+        res = evaluate_benchmark(bench_dir, matchers, out / f"n{n}" / "eval",
+                                 clean_dir=data_dir if clean_dir is None else Path(clean_dir), pairs=pairs,
                                  seed=seed, progress=progress, variants=list(variants), keypoints="none")
         for v in variants:
             for m in methods:
                 s = res.summary[v][m]
                 errors[v][m].append(float(s["mean_error_x100"]) if s["status"] == "ok" else float("nan"))
     result = {"sizes": sizes, "variants": list(variants), "methods": list(methods), "errors": errors,
-              "train_seconds": train_s, "preset": preset, "seed": seed}
-    from .io import atomic_write_bytes
+              "train_seconds": train_s, "preset": preset, "seed": seed, "data_dirs": [str(data_dir)] * len(sizes)}
+    write_training_size(result, out)
+    return result
 
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "training_size.json", json.dumps(result, indent=1).encode())
-    header = ["training bodies"] + [f"{v} {m}" for v in variants for m in methods]
-    rows = [[n] + [errors[v][m][i] for v in variants for m in methods] for i, n in enumerate(sizes)]
-    _write_table(out, "training_size", header, rows, "Mean geodesic error x 100 versus training-set size",
-                 [f"preset {preset!r}, seed {seed}; surface_only = training with {', '.join(SURFACE_ONLY_OVERRIDES)}, "
-                  "tested without SDR (the 3D-CODED-like template baseline)."])
+
+def merge_training_size(results: Sequence[Mapping[str, Any]]) -> dict:
+    """One training-size result from several :func:`training_size_sweep` results (e.g. 100/500 bodies from one
+    folder, 1000/2000 from a larger one), sorted by size.
+
+    All must share preset, seed, variants and methods, and no size may appear twice (InputError otherwise).
+    Results written before ``data_dirs`` was recorded get ``"unrecorded"`` for theirs.
+    """
+    if not results:
+        raise InputError("merge_training_size: no results given")
+    first = results[0]
+    for r in results[1:]:
+        for k in ("preset", "seed", "variants", "methods"):
+            if r.get(k) != first.get(k):
+                raise InputError(f"cannot merge training-size results with different {k}: "
+                                 f"{first.get(k)!r} vs {r.get(k)!r}")
+    rows = []  # (size, data_dir, {variant: {method: error}}, {method: seconds})
+    for r in results:
+        dirs = r.get("data_dirs") or ["unrecorded"] * len(r["sizes"])
+        for i, n in enumerate(r["sizes"]):
+            rows.append((int(n), dirs[i], {v: {m: r["errors"][v][m][i] for m in r["methods"]} for v in r["variants"]},
+                         {m: r["train_seconds"][m][i] for m in r["methods"]}))
+    sizes = [row[0] for row in rows]
+    if len(set(sizes)) != len(sizes):
+        raise InputError(f"merge_training_size: a size appears twice: {sorted(sizes)}")
+    rows.sort(key=lambda row: row[0])
+    variants, methods = list(first["variants"]), list(first["methods"])
+    return {"sizes": [row[0] for row in rows], "variants": variants, "methods": methods,
+            "errors": {v: {m: [row[2][v][m] for row in rows] for m in methods} for v in variants},
+            "train_seconds": {m: [row[3][m] for row in rows] for m in methods},
+            "preset": first["preset"], "seed": first["seed"], "data_dirs": [row[1] for row in rows]}
+
+
+def write_training_size(result: Mapping[str, Any], out_dir: str | os.PathLike, notes: Sequence[str] = ()) -> Path:
+    """Write ``training_size.json`` / ``.md`` / ``.csv`` / ``.png`` of a training-size result into ``out_dir``."""
     import matplotlib.pyplot as plt
 
+    from .io import atomic_write_bytes
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "training_size.json", json.dumps(dict(result), indent=1).encode())
+    variants, methods, errors = result["variants"], result["methods"], result["errors"]
+    header = ["training bodies"] + [f"{v} {m}" for v in variants for m in methods]
+    rows = [[n] + [errors[v][m][i] for v in variants for m in methods] for i, n in enumerate(result["sizes"])]
+    dirs = result.get("data_dirs") or []
+    _write_table(out, "training_size", header, rows, "Mean geodesic error x 100 versus training-set size",
+                 [f"preset {result['preset']!r}, seed {result['seed']}; surface_only = training with "
+                  f"{', '.join(SURFACE_ONLY_OVERRIDES)}, tested without SDR (the 3D-CODED-like template baseline).",
+                  *([f"training bodies: the first n of {', '.join(sorted(set(dirs)))} "
+                     f"({', '.join(f'{n}: {d}' for n, d in zip(result['sizes'], dirs))})"] if dirs else []),
+                  *notes])
     fig = plot_training_size(result)
     fig.savefig(out / "training_size.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
-    return result
+    return out / "training_size.json"
 
 
 def plot_training_size(result: Mapping[str, Any]):
@@ -812,7 +865,8 @@ def _cli_ablations(args: argparse.Namespace) -> int:
 def _cli_training_size(args: argparse.Namespace) -> int:
     training_size_sweep(args.data, args.bench, args.out, sizes=[int(s) for s in args.sizes.split(",")],
                         preset=args.preset, seed=args.seed, extra_train_overrides=args.overrides,
-                        variants=args.variants.split(","), progress=not args.no_progress, device=args.device)
+                        variants=args.variants.split(","), progress=not args.no_progress, device=args.device,
+                        clean_dir=args.clean)
     print((Path(args.out) / "training_size.md").read_text())
     return 0
 
@@ -850,6 +904,9 @@ def add_cli(subparsers: Any) -> None:
     t = sub.add_parser("training-size", help="error versus training-set size (ifmatch vs surface-only)")
     common(t, ("remeshed", "outliers_noise", "missing_parts"))
     t.add_argument("--sizes", default=",".join(str(s) for s in TRAINING_SIZES))
+    t.add_argument("--clean", type=Path, default=None,
+                   help="humans folder the benchmark was made from (default --data): a larger folder of the "
+                   "same seed holds the same test bodies under other names")
     t.set_defaults(func=_cli_training_size)
     w = sub.add_parser("sweeps", help="noise and clutter sweeps of a trained model (sweeps.md, two figures)")
     w.add_argument("--data", required=True, type=Path, help="humans folder (`ifmatch data humans`): its test bodies")

@@ -588,6 +588,9 @@ def add_cli(sub) -> None:
     p.add_argument("--preset", default="cpu", help="quick | cpu | paper (default: cpu)")
     p.add_argument("--data", required=True, type=Path, help="folder written by `ifmatch data humans`")
     p.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, figures)")
+    p.add_argument("--loss-weights", default=None, choices=("paper", "upstream"),
+                   help="replace the preset's whole loss section by a named weight set (config.LOSS_WEIGHTS): "
+                   "paper (the presets' default) or upstream (the public code's); --set applies after it")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set loss.sdr=0 (repeatable; strict)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
@@ -599,10 +602,15 @@ def add_cli(sub) -> None:
 
 
 def _cli_train(args: argparse.Namespace) -> int:
-    from .config import apply_overrides, get_preset
+    from dataclasses import replace
+
+    from .config import apply_overrides, get_preset, loss_preset
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    cfg = apply_overrides(get_preset(args.preset), args.overrides)
+    cfg = get_preset(args.preset)
+    if args.loss_weights:
+        cfg = replace(cfg, loss=loss_preset(args.loss_weights))
+    cfg = apply_overrides(cfg, args.overrides)
     data = load_training_set(args.data, cfg, limit=args.limit, workers=args.workers, progress=not args.no_progress)
     summary = train(cfg, data, args.out, resume=args.resume, progress=not args.no_progress, device=args.device)
     if summary["rank"] == 0:

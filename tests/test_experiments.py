@@ -237,6 +237,37 @@ def test_training_size_sweep_tiny(humans_dir, tiny_bench, tmp_path):  # noqa: F8
     assert again["errors"]["noisy_cloud"]["ifmatch"][0] == pytest.approx(res["errors"]["noisy_cloud"]["ifmatch"][0])
 
 
+def _ts_result(sizes, data_dir=None, **kw):
+    r = {"sizes": list(sizes), "variants": ["remeshed"], "methods": ["ifmatch", "surface_only"], "preset": "cpu",
+         "seed": 0, "errors": {"remeshed": {"ifmatch": [float(n) for n in sizes], "surface_only": [n + 0.5 for n in sizes]}},
+         "train_seconds": {"ifmatch": [1.0] * len(sizes), "surface_only": [2.0] * len(sizes)}}
+    if data_dir:
+        r["data_dirs"] = [data_dir] * len(sizes)
+    return {**r, **kw}
+
+
+def test_merge_training_size_sorts_sizes_and_keeps_provenance(tmp_path):
+    merged = ex.merge_training_size([_ts_result([1000, 2000], "data/big"), _ts_result([500, 100])])
+    assert merged["sizes"] == [100, 500, 1000, 2000]
+    assert merged["errors"]["remeshed"]["ifmatch"] == [100.0, 500.0, 1000.0, 2000.0]
+    assert merged["errors"]["remeshed"]["surface_only"] == [100.5, 500.5, 1000.5, 2000.5]
+    assert merged["data_dirs"] == ["unrecorded", "unrecorded", "data/big", "data/big"]
+    ex.write_training_size(merged, tmp_path, notes=["a note"])
+    md = (tmp_path / "training_size.md").read_text()
+    assert "| 2000 | 2000.00 | 2000.50 |" in md and "a note" in md and "2000: data/big" in md
+    assert json.loads((tmp_path / "training_size.json").read_text())["sizes"] == [100, 500, 1000, 2000]
+    assert (tmp_path / "training_size.png").stat().st_size > 0
+
+
+def test_merge_training_size_refuses_mismatched_results():
+    with pytest.raises(InputError, match="twice"):
+        ex.merge_training_size([_ts_result([100]), _ts_result([100, 500])])
+    with pytest.raises(InputError, match="seed"):
+        ex.merge_training_size([_ts_result([100]), _ts_result([500], seed=1)])
+    with pytest.raises(InputError, match="no results"):
+        ex.merge_training_size([])
+
+
 def test_cli_parser_builds():
     import argparse
 
@@ -245,5 +276,7 @@ def test_cli_parser_builds():
     args = p.parse_args(["experiments", "ablations", "--data", "d", "--bench", "b", "--out", "o", "--names",
                          "ours,wo_surf", "--preset", "quick"])
     assert args.func is ex._cli_ablations and args.names == "ours,wo_surf"
+    args = p.parse_args(["experiments", "training-size", "--data", "d", "--bench", "b", "--out", "o", "--clean", "c"])
+    assert args.func is ex._cli_training_size and str(args.clean) == "c"
     args = p.parse_args(["experiments", "sweeps", "--data", "d", "--out", "o", "--bodies", "3"])
     assert args.func is ex._cli_sweeps and args.bodies == 3 and args.checkpoint is None

@@ -335,3 +335,20 @@ def test_cli_bad_override_exits_2(humans_dir, tmp_path, capsys, item):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("ifmatch: error:")
     assert not (tmp_path / "r").exists()
+
+
+def test_cli_loss_weights_replaces_the_loss_section_then_set_applies(humans_dir, tmp_path):
+    from ifmatch.config import LOSS_WEIGHTS
+
+    run = tmp_path / "up"
+    code = cli.main(["train", "--preset", "quick", "--data", str(humans_dir), "--out", str(run), "--loss-weights",
+                     "upstream", "--set", "loss.smooth=7", "--set", "train.max_steps=1", "--no-progress",
+                     "--workers", "1"])
+    assert code == 0
+    loss = json.loads((run / "config.json").read_text())["loss"]
+    assert loss["smooth"] == 7.0  # --set after the weight set
+    assert {k: v for k, v in loss.items() if k != "smooth"} == {
+        k: v for k, v in LOSS_WEIGHTS["upstream"].items() if k != "smooth"}
+    assert loss != {**LOSS_WEIGHTS["paper"], "smooth": 7.0}
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--data", str(humans_dir), "--out", str(run), "--loss-weights", "nope"])
