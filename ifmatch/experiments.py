@@ -51,7 +51,8 @@ __all__ = [
     "DEFAULT_VARIANTS", "NOISE_SIGMAS", "CLUTTER_FRACTIONS", "TRAINING_SIZES",
     "ablation_config", "train_key", "training_groups", "train_or_reuse", "run_ablations", "read_ablation_table",
     "check_orderings", "render_template_per_ablation", "level_sweep", "noise_sweep", "clutter_sweep",
-    "training_size_sweep", "merge_training_size", "write_training_size", "plot_training_size", "run_sweeps",
+    "training_size_sweep", "merge_training_size", "write_training_size", "plot_training_size", "plot_noise_sweep",
+    "plot_clutter_sweep", "run_sweeps",
     "add_cli",
 ]
 
@@ -637,7 +638,6 @@ def run_sweeps(
     from .baselines import euclidean_nn
     from .io import atomic_write_bytes
     from .match import Matcher
-    from .plots import plot_sweep
 
     data_dir, out = Path(data_dir), Path(out_dir)
     split = data_dir / "split.json"
@@ -660,16 +660,9 @@ def run_sweeps(
     clutter = clutter_sweep(methods, bodies, fractions=fractions, out_dir=out / "clutter", **kw)
     for r in (noise, clutter):
         r.pop("out_dir", None)
-    fig, ax = plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
-                         ylabel="mean geodesic error x 100", logx=True, title="20% outliers + Gaussian noise on the rest")
-    ax.set_xticks(noise["levels"], [f"{s:g}" for s in noise["levels"]])
-    ax.minorticks_off()
-    fig.savefig(out / "noise_sweep.png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    fig, ax = plot_sweep([100 * f for f in clutter["levels"]], clutter["errors"], xlabel="clutter (% of points)",
-                         ylabel="mean geodesic error x 100", title="clutter points")
-    fig.savefig(out / "clutter_sweep.png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    for stem, plot in (("noise_sweep", plot_noise_sweep(noise)), ("clutter_sweep", plot_clutter_sweep(clutter))):
+        plot[0].savefig(out / f"{stem}.png", dpi=120, bbox_inches="tight")
+        plt.close(plot[0])
     result = {"noise": noise, "clutter": clutter, "bodies": [b.stem for b in bodies],
               "checkpoint": str(methods["ifmatch"].checkpoint), "seed": seed}
     atomic_write_bytes(out / "sweeps.json", json.dumps(result, indent=1).encode())
@@ -824,6 +817,25 @@ def write_training_size(result: Mapping[str, Any], out_dir: str | os.PathLike, n
     fig.savefig(out / "training_size.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     return out / "training_size.json"
+
+
+def plot_noise_sweep(noise: Mapping[str, Any]):
+    """Error x 100 against the noise sigma (log axis) of :func:`noise_sweep`'s result. Returns ``(fig, ax)``."""
+    from .plots import plot_sweep
+
+    fig, ax = plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
+                         ylabel="mean geodesic error x 100", logx=True, title="20% outliers + Gaussian noise on the rest")
+    ax.set_xticks(noise["levels"], [f"{s:g}" for s in noise["levels"]])
+    ax.minorticks_off()
+    return fig, ax
+
+
+def plot_clutter_sweep(clutter: Mapping[str, Any]):
+    """Error x 100 against the clutter percentage of :func:`clutter_sweep`'s result. Returns ``(fig, ax)``."""
+    from .plots import plot_sweep
+
+    return plot_sweep([100 * f for f in clutter["levels"]], clutter["errors"], xlabel="clutter (% of points)",
+                      ylabel="mean geodesic error x 100", title="clutter points")
 
 
 def plot_training_size(result: Mapping[str, Any]):

@@ -269,11 +269,7 @@ for m, ys in noise["errors"].items():
     print(f"{m:26s}", "  ".join(f"{s:g}: {y:5.2f}" for s, y in zip(noise["levels"], ys)))
 
 # %%
-fig, ax = plots.plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
-                           ylabel="mean geodesic error x 100", logx=True,
-                           title="20% outliers + Gaussian noise on the rest")
-ax.set_xticks(noise["levels"], [f"{s:g}" for s in noise["levels"]])
-ax.minorticks_off()
+fig, ax = experiments.plot_noise_sweep(noise)
 plt.show()
 
 # %% [markdown]
@@ -297,8 +293,7 @@ print("error increase from the lowest to the highest noise level:", {m: round(s,
 # %%
 for m, ys in clut["errors"].items():
     print(f"{m:26s}", "  ".join(f"{s:g}: {y:5.2f}" for s, y in zip(clut["levels"], ys)))
-fig, ax = plots.plot_sweep([100 * f for f in clut["levels"]], clut["errors"], xlabel="clutter (% of points)",
-                           ylabel="mean geodesic error x 100", title="clutter points")
+fig, ax = experiments.plot_clutter_sweep(clut)
 plt.show()
 
 # %%

@@ -268,6 +268,15 @@ def test_merge_training_size_refuses_mismatched_results():
         ex.merge_training_size([])
 
 
+def test_sweep_plots_draw_one_line_per_method():
+    noise = {"levels": [0.005, 0.01, 0.05], "errors": {"ifmatch": [1.0, 2.0, 3.0], "euclidean": [9.0, 9.0, 9.5]}}
+    fig, ax = ex.plot_noise_sweep(noise)
+    assert len(ax.get_lines()) == 2 and ax.get_xscale() == "log" and "sigma" in ax.get_xlabel()
+    clutter = {"levels": [0.1, 0.2], "errors": {"ifmatch": [4.0, 5.0]}}
+    fig, ax = ex.plot_clutter_sweep(clutter)
+    assert list(ax.get_lines()[0].get_xdata()) == [10.0, 20.0] and "%" in ax.get_xlabel()
+
+
 def test_cli_parser_builds():
     import argparse
 
