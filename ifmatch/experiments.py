@@ -715,7 +715,7 @@ def training_size_sweep(
     -------
     dict: ``sizes``, ``variants``, ``methods``, ``errors`` ({variant: {method: [error x 100 per size]}}),
     ``train_seconds`` ({method: [s per size]}), ``data_dirs`` (the training folder of each size); also written
-    to ``out_dir/training_size.json`` / ``.md`` / ``.csv`` / ``.png``.
+    to ``out_dir/training_size.json`` / ``.md`` / ``.csv`` / ``.png``, rewritten after each size.
     """
     from .config import apply_overrides, config_hash, get_preset
     from .evaluate import evaluate_benchmark
@@ -756,9 +756,10 @@ def training_size_sweep(
             for m in methods:
                 s = res.summary[v][m]
                 errors[v][m].append(float(s["mean_error_x100"]) if s["status"] == "ok" else float("nan"))
-    result = {"sizes": sizes, "variants": list(variants), "methods": list(methods), "errors": errors,
-              "train_seconds": train_s, "preset": preset, "seed": seed, "data_dirs": [str(data_dir)] * len(sizes)}
-    write_training_size(result, out)
+        done = sizes[: len(train_s[methods[0]])]
+        result = {"sizes": done, "variants": list(variants), "methods": list(methods), "errors": errors,
+                  "train_seconds": train_s, "preset": preset, "seed": seed, "data_dirs": [str(data_dir)] * len(done)}
+        write_training_size(result, out)  # after every size: a long sweep stopped later keeps what it measured
     return result
 
 

@@ -222,11 +222,16 @@ def test_training_size_sweep_rejects_too_large_sizes(humans_dir, tmp_path):  # n
 
 
 @pytest.mark.slow
-def test_training_size_sweep_tiny(humans_dir, tiny_bench, tmp_path):  # noqa: F811
+def test_training_size_sweep_tiny(humans_dir, tiny_bench, tmp_path, monkeypatch):  # noqa: F811
     out = tmp_path / "ts"
     kw = dict(preset="quick", variants=["noisy_cloud"], extra_train_overrides=TINY_TRAIN,
               extra_infer_overrides=TINY_INFER, progress=False)
+    written = []
+    real_write = ex.write_training_size
+    monkeypatch.setattr(ex, "write_training_size",
+                        lambda r, o, *a: written.append(list(r["sizes"])) or real_write(r, o, *a))
     res = ex.training_size_sweep(humans_dir, tiny_bench, out, sizes=(2, 4), **kw)
+    assert written == [[2], [2, 4]]  # rewritten after each size
     for m in ("ifmatch", "surface_only"):
         assert len(res["errors"]["noisy_cloud"][m]) == 2
         assert all(np.isfinite(res["errors"]["noisy_cloud"][m]))
