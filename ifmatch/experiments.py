@@ -811,8 +811,8 @@ def write_training_size(result: Mapping[str, Any], out_dir: str | os.PathLike, n
     _write_table(out, "training_size", header, rows, "Mean geodesic error x 100 versus training-set size",
                  [f"preset {result['preset']!r}, seed {result['seed']}; surface_only = training with "
                   f"{', '.join(SURFACE_ONLY_OVERRIDES)}, tested without SDR (the 3D-CODED-like template baseline).",
-                  *([f"training bodies: the first n of {', '.join(sorted(set(dirs)))} "
-                     f"({', '.join(f'{n}: {d}' for n, d in zip(result['sizes'], dirs))})"] if dirs else []),
+                  *([f"training set of each size (its first n training bodies): "
+                     f"{', '.join(f'{n}: {d}' for n, d in zip(result['sizes'], dirs))}"] if dirs else []),
                   *notes])
     fig = plot_training_size(result)
     fig.savefig(out / "training_size.png", dpi=120, bbox_inches="tight")
