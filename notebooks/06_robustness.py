@@ -138,7 +138,7 @@ N_TRAIN = 8 if STAND_IN else 1  # the shipped model brings its own training; the
 if not PROJECT:
     humans.make_humans(DATA, N_TRAIN, N_TEST, seed=SEED, topology=TOPOLOGY, progress=False)
 split = json.loads((DATA / "split.json").read_text())
-print("test bodies:", split["test"])
+print("test bodies evaluated:", split["test"][:N_TEST], f"(of {len(split['test'])} in {DATA})")
 
 # %% [markdown]
 # The stand-in is the quick preset with a fixed step budget (no wall-time cap, so a slow machine trains the
