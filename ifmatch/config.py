@@ -12,8 +12,9 @@ field's comment says so. Three presets (:data:`PRESETS`):
     tiny widths and point counts: seconds to a minute of training on 2 CPU cores (tests, CI, notebooks in
     quick mode). Numbers from it are not meaningful.
 ``cpu``
-    the shipped model: trains on 2 CPU cores in about 2 hours. Small hypernetwork heads (the heads' parameters
-    dominate the step time at small point counts, see toolchain.md), a coarse training topology.
+    the shipped model's sizes (it was trained with ``loss_preset("upstream")``, chosen on a validation split;
+    README): 60 epochs of 500 bodies train on 2 CPU cores in 30-80 min. Small hypernetwork heads (the heads'
+    parameters dominate the step time at small point counts, see toolchain.md), a coarse training topology.
 ``paper``
     the paper's sizes: latent 512, SIREN width 256, heads 256, dropout 0.2, batch 20, 30 epochs, lr 1e-4,
     4000 surface and 8000 SDR points per shape. Needs a GPU.

@@ -45,8 +45,9 @@
 #   preset, 12 decimated anny bodies, 300 steps, ~25 s), then every fit takes a second or two; about a
 #   minute in all on 2 CPU cores. **Its maps are poor** (the model saw 12 bodies for seconds): read the
 #   pictures for what each step does, not for accuracy.
-# * **full** (default): the shipped model `ifmatch/assets/model_cpu.pt` (the `cpu` preset trained on 500
-#   bodies, about 2 h on 2 cores; see notebook 04), on held-out bodies of its data seed; a few minutes. If
+# * **full** (default): the shipped model `ifmatch/assets/model_cpu.pt` (the `cpu` preset with the public
+#   code's loss weights, chosen on a validation split, trained on 500 bodies in about 30-40 min on 2 cores; see
+#   notebook 04 and the README), on held-out bodies of its data seed; a few minutes. If
 #   the shipped model is missing, a `cpu`-preset model is trained here first (capped at 15 minutes) and the
 #   notebook says so.
 #
