@@ -13,9 +13,18 @@ ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed0 --set tra
 ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_seed0 \
     --set loss.sdr=0 --set loss.smooth=0 --set loss.vol=0 --set train.num_threads=1
 
-# 3. ship it
-python data_scripts/export_model.py runs/cpu_seed0/last.pt ifmatch/assets/model_cpu.pt \
-    --command "ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed0"
+# 3. the same model with the public code's loss weights, two seeds; a validation split (seed 101) chooses
+#    between the four models (weight set by the two-seed mean, then the better seed), and the choice ships
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --set train.seed=1 --set train.max_minutes=none
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --loss-weights upstream \
+    --set train.max_minutes=none
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed1 --loss-weights upstream \
+    --set train.seed=1 --set train.max_minutes=none
+python data_scripts/select_on_validation.py --bench data/valbench4_models --out results/validation_models \
+    --variants remeshed,noisy_cloud,missing_parts,outliers_noise,clutter \
+    --checkpoints "paper s0=runs/cpu_seed0/last.pt,paper s1=runs/cpu_seed1/last.pt,upstream s0=runs/cpu_upstream_seed0/last.pt,upstream s1=runs/cpu_upstream_seed1/last.pt"
+python data_scripts/export_model.py runs/cpu_upstream_seed0/last.pt ifmatch/assets/model_cpu.pt \
+    --command "ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --loss-weights upstream --set train.max_minutes=none"
 
 # 4. the benchmark: every variant of the first 6 test bodies, seed 0
 python data_scripts/subset_split.py data/humans_cpu data/test6 -n 6
@@ -34,13 +43,16 @@ ifmatch evaluate --benchmark data/bench4 --checkpoint ifmatch/assets/model_cpu.p
     --methods ifmatch,euclidean,zoomout --out results/bench4_ifmatch
 ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
     --methods surface_only --out results/bench4_surface_only
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --set train.seed=1 --set train.max_minutes=none
-ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed1/last.pt --methods ifmatch --out results/bench4_seed1
-python data_scripts/seed_spread.py results/bench4_ifmatch/results.json results/bench4_seed1/results.json \
+ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_upstream_seed1/last.pt --methods ifmatch \
+    --out results/bench4_upstream_seed1
+python data_scripts/seed_spread.py results/bench4_ifmatch/results.json results/bench4_upstream_seed1/results.json \
     --labels "seed 0 (shipped),seed 1" --out results/seed_spread.md
+# the paper-weight model of the earlier README (runs/cpu_seed0), for the table's comparison column
+ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed0/last.pt --methods ifmatch \
+    --out results/bench4_paper_seed0
 
 # 6. inference choice on an independent validation stream (seed 101), never on the test bodies
-python data_scripts/select_on_validation.py
+python data_scripts/select_on_validation.py --out results/validation_trim_upstream
 
 # 7. ablations (the two existing runs are copied in: same config; the folder names are the config hashes that
 #    ifmatch.experiments.training_groups(None, "cpu", ["train.seed=0", "train.max_minutes=none"]) prints),
@@ -54,5 +66,12 @@ cp -n runs/cpu_seed0/last.pt results/training_size_cpu/n500/ifmatch-46e69420/
 cp -n runs/cpu_surface_only_seed0/last.pt results/training_size_cpu/n500/surface_only-dd3369b7/
 ifmatch experiments training-size --data data/humans_cpu --bench data/bench4 --out results/training_size_cpu \
     --preset cpu --sizes 100,500 --seed 0 --set train.max_minutes=none
+#    1,000 and 2,000 bodies: a larger folder of the same seed (same 20 test bodies, named tr_reg_2000..),
+#    scored on the same data/bench4 (--clean: its ground truth); then one table for all four sizes
+ifmatch data humans --out data/humans_2000 --n-train 2000 --n-test 20 --seed 0 --topology notoes_collapse10pc
+ifmatch experiments training-size --data data/humans_2000 --clean data/humans_cpu --bench data/bench4 \
+    --out results/training_size_cpu_large --preset cpu --sizes 1000,2000 --seed 0 --set train.max_minutes=none
+python data_scripts/merge_training_size.py results/training_size_cpu/training_size.json \
+    results/training_size_cpu_large/training_size.json --out docs/results/training_size
 ifmatch experiments sweeps --data data/humans_cpu --out results/sweeps_cpu \
     --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt --bodies 4 --seed 0
