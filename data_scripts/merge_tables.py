@@ -2,7 +2,11 @@
 """Merge the ``results.json`` of several ``ifmatch evaluate`` runs (same benchmark) into one Markdown table.
 
 Rows: variants; columns: every method of every run (mean geodesic error x 100 over pairs, '*' where a
-method does not apply); then seconds per pair (amortised: fits are cached per shape).
+method does not apply); then seconds per pair (amortised: fits are cached per shape). A later file's method
+replaces an earlier one of the same name; ``--rename FILE:OLD=NEW`` keeps both (e.g. two ifmatch models):
+
+    python data_scripts/merge_tables.py results/bench4_ifmatch/results.json results/bench4_upstream_seed0/results.json \
+        --rename "results/bench4_ifmatch/results.json:ifmatch=ifmatch (paper weights)"
 """
 
 import argparse
@@ -14,13 +18,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("results", nargs="+", type=Path, help="results.json files")
     ap.add_argument("--out", type=Path, default=None, help="write the table here too")
+    ap.add_argument("--rename", action="append", default=[], metavar="FILE:OLD=NEW",
+                    help="call method OLD of results file FILE (as given) NEW (repeatable)")
     a = ap.parse_args()
+    renames: dict[tuple[str, str], str] = {}
+    for item in a.rename:
+        path, sep, pair = item.rpartition(":")
+        old, eq, new = pair.partition("=")
+        if not (sep and eq and path and old and new):
+            raise SystemExit(f"--rename {item!r}: expected FILE:OLD=NEW")
+        if Path(path) not in a.results:
+            raise SystemExit(f"--rename {item!r}: {path} is not one of the results files")
+        renames[(str(Path(path)), old)] = new
     summary: dict[str, dict[str, dict]] = {}
     methods: list[str] = []
     for p in a.results:
         s = json.loads(p.read_text())["summary"]
         for v, d in s.items():
             for m, e in d.items():
+                m = renames.get((str(p), m), m)
                 summary.setdefault(v, {})[m] = e
                 if m not in methods:
                     methods.append(m)

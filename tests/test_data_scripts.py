@@ -1,0 +1,56 @@
+"""The small table scripts of data_scripts/ (the README's tables go through them)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from _fixtures import subprocess_env
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "data_scripts"
+
+
+def _results(path: Path, errors: dict[str, float]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    summary = {"remeshed": {m: {"status": "ok", "mean_error_x100": e, "seconds_per_pair": 1.0}
+                            for m, e in errors.items()}}
+    path.write_text(json.dumps({"summary": summary}))
+    return path
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPTS / script), *args], capture_output=True, text=True,
+                          env=subprocess_env(), timeout=120)
+
+
+def test_merge_tables_later_file_wins_unless_renamed(tmp_path):
+    a = _results(tmp_path / "a" / "results.json", {"ifmatch": 4.63, "euclidean": 22.4})
+    b = _results(tmp_path / "b" / "results.json", {"ifmatch": 4.15})
+    p = _run("merge_tables.py", str(a), str(b))
+    assert p.returncode == 0, p.stderr
+    head, _, row = p.stdout.splitlines()[:3]
+    assert head.count("| ifmatch |") == 1 and "| remeshed | 4.15 | 22.40 |" in row
+    p = _run("merge_tables.py", str(a), str(b), "--rename", f"{a}:ifmatch=ifmatch (paper weights)")
+    assert p.returncode == 0, p.stderr
+    assert "| remeshed | 4.63 | 22.40 | 4.15 |" in p.stdout and "ifmatch (paper weights)" in p.stdout
+    p = _run("merge_tables.py", str(a), "--rename", f"{tmp_path / 'other.json'}:ifmatch=x")
+    assert p.returncode != 0 and "not one of the results files" in p.stderr
+
+
+def test_merge_training_size_script_writes_one_table(tmp_path):
+    def res(sizes, d):
+        return {"sizes": sizes, "variants": ["remeshed"], "methods": ["ifmatch"], "preset": "cpu", "seed": 0,
+                "errors": {"remeshed": {"ifmatch": [10.0 / n for n in sizes]}},
+                "train_seconds": {"ifmatch": [1.0] * len(sizes)}, "data_dirs": [d] * len(sizes)}
+    (tmp_path / "small.json").write_text(json.dumps(res([100, 500], "data/humans_cpu")))
+    (tmp_path / "large.json").write_text(json.dumps(res([1000], "data/humans_2000")))
+    p = _run("merge_training_size.py", str(tmp_path / "large.json"), str(tmp_path / "small.json"),
+             "--out", str(tmp_path / "out"), "--note", "three sizes")
+    assert p.returncode == 0, p.stderr
+    merged = json.loads((tmp_path / "out" / "training_size.json").read_text())
+    assert merged["sizes"] == [100, 500, 1000] and merged["data_dirs"][-1] == "data/humans_2000"
+    assert "three sizes" in (tmp_path / "out" / "training_size.md").read_text()
+    p = _run("merge_training_size.py", str(tmp_path / "missing.json"), "--out", str(tmp_path / "o2"))
+    assert p.returncode != 0 and "no such file" in p.stderr
