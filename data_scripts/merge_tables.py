@@ -20,6 +20,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="write the table here too")
     ap.add_argument("--rename", action="append", default=[], metavar="FILE:OLD=NEW",
                     help="call method OLD of results file FILE (as given) NEW (repeatable)")
+    ap.add_argument("--curves", type=Path, default=None, metavar="DIR",
+                    help="also draw DIR/curves_<variant>.png with every method's accuracy curve")
     a = ap.parse_args()
     renames: dict[tuple[str, str], str] = {}
     for item in a.rename:
@@ -32,14 +34,18 @@ def main() -> None:
         renames[(str(Path(path)), old)] = new
     summary: dict[str, dict[str, dict]] = {}
     methods: list[str] = []
+    curves: dict[str, dict] = {}
     for p in a.results:
-        s = json.loads(p.read_text())["summary"]
-        for v, d in s.items():
+        res = json.loads(p.read_text())
+        for v, d in res["summary"].items():
             for m, e in d.items():
                 m = renames.get((str(p), m), m)
                 summary.setdefault(v, {})[m] = e
                 if m not in methods:
                     methods.append(m)
+        for v, d in res.get("curves", {}).items():
+            for m, c in d.items():
+                curves.setdefault(v, {})[renames.get((str(p), m), m)] = (c["thresholds"], c["fractions"])
 
     def cell(e, key, fmt):
         if e is None:
@@ -59,6 +65,13 @@ def main() -> None:
     print(text)
     if a.out:
         a.out.write_text(text)
+    if a.curves:
+        from ifmatch.evaluate import _plot_curves
+
+        a.curves.mkdir(parents=True, exist_ok=True)
+        for v, c in curves.items():
+            _plot_curves(a.curves / f"curves_{v}.png", v, c)
+        print(f"wrote {len(curves)} curve figures to {a.curves}")
 
 
 if __name__ == "__main__":

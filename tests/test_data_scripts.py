@@ -16,7 +16,8 @@ def _results(path: Path, errors: dict[str, float]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     summary = {"remeshed": {m: {"status": "ok", "mean_error_x100": e, "seconds_per_pair": 1.0}
                             for m, e in errors.items()}}
-    path.write_text(json.dumps({"summary": summary}))
+    curves = {"remeshed": {m: {"thresholds": [0.0, 0.1, 0.25], "fractions": [0.0, 0.8, 1.0]} for m in errors}}
+    path.write_text(json.dumps({"summary": summary, "curves": curves}))
     return path
 
 
@@ -35,6 +36,9 @@ def test_merge_tables_later_file_wins_unless_renamed(tmp_path):
     p = _run("merge_tables.py", str(a), str(b), "--rename", f"{a}:ifmatch=ifmatch (paper weights)")
     assert p.returncode == 0, p.stderr
     assert "| remeshed | 4.63 | 22.40 | 4.15 |" in p.stdout and "ifmatch (paper weights)" in p.stdout
+    p = _run("merge_tables.py", str(a), str(b), "--curves", str(tmp_path / "curves"))
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "curves" / "curves_remeshed.png").stat().st_size > 0
     p = _run("merge_tables.py", str(a), "--rename", f"{tmp_path / 'other.json'}:ifmatch=x")
     assert p.returncode != 0 and "not one of the results files" in p.stderr
 
