@@ -819,7 +819,8 @@ def _write_outputs(res: BenchmarkResults, variants: list[str], methods: list[str
 # Command line
 # ----------------------------------------------------------------------------------------------------------
 def build_methods(names: Sequence[str], checkpoint: str | os.PathLike | None = None,
-                  surface_only_checkpoint: str | os.PathLike | None = None) -> tuple[dict[str, Callable], list[str]]:
+                  surface_only_checkpoint: str | os.PathLike | None = None,
+                  infer_overrides: Sequence[str] = ()) -> tuple[dict[str, Callable], list[str]]:
     """The methods of ``ifmatch evaluate --methods``, and notes on the ones skipped.
 
     Parameters
@@ -828,6 +829,7 @@ def build_methods(names: Sequence[str], checkpoint: str | os.PathLike | None = N
     checkpoint : the model for ``ifmatch`` (default: the shipped model)
     surface_only_checkpoint : a model trained with ``--set loss.sdr=0 --set loss.smooth=0 --set loss.vol=0``
         (the "w/o field regularisers", 3D-CODED-like baseline); ``surface_only`` is skipped without it.
+    infer_overrides : ``"infer.key=value"`` items for both learned matchers (e.g. ``infer.chamfer_trim=0.1``)
 
     Returns
     -------
@@ -845,7 +847,7 @@ def build_methods(names: Sequence[str], checkpoint: str | os.PathLike | None = N
         if n == "ifmatch":
             from .match import Matcher
 
-            methods[n] = Matcher(Path(checkpoint) if checkpoint else None)
+            methods[n] = Matcher(Path(checkpoint) if checkpoint else None, overrides=list(infer_overrides))
         elif n == "euclidean":
             from .baselines import euclidean_nn
 
@@ -861,7 +863,7 @@ def build_methods(names: Sequence[str], checkpoint: str | os.PathLike | None = N
                 continue
             from .match import Matcher
 
-            methods[n] = Matcher(Path(surface_only_checkpoint))
+            methods[n] = Matcher(Path(surface_only_checkpoint), overrides=list(infer_overrides))
     if not methods:
         raise InputError("no method left to evaluate (" + " ".join(notes) + ")")
     return methods, notes
@@ -878,7 +880,7 @@ def _parse_pairs(text: str) -> str | int:
 
 def _cli(args: argparse.Namespace) -> int:
     names = [s.strip() for s in args.methods.split(",") if s.strip()]
-    methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint)
+    methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint, args.infer_overrides)
     for n in notes:
         print(f"note: {n}", file=sys.stderr)
     variants = [s.strip() for s in args.variants.split(",") if s.strip()] if args.variants else None
@@ -923,5 +925,8 @@ def add_cli(subparsers: Any) -> None:
     p.add_argument("--keypoints", choices=("auto", "all", "none"), default="auto",
                    help="keypoint error: on variants with keypoints (auto), on all variants (all), or never")
     p.add_argument("--seed", type=int, default=0, help="seed for drawing --pairs N (default 0)")
+    p.add_argument("--set", dest="infer_overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="inference override for the learned matchers, e.g. --set infer.chamfer_trim=0.1 or "
+                   "--set infer.time_budget_s=none (repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cli)

@@ -476,3 +476,15 @@ def test_reads_what_corrupt_make_variants_writes(tmp_path):
     assert 0 < e < 15  # scaled spheres: nearest neighbour is close but sampled clouds differ
     rows = [r for r in res.rows if r["variant"] == "clutter"]
     assert all(r["n_no_gt"] == 20 and r["n_evaluable"] == 180 for r in rows)
+
+
+def test_build_methods_passes_inference_overrides_to_the_learned_matchers():
+    methods, _ = build_methods(["ifmatch", "euclidean"], infer_overrides=["infer.chamfer_trim=0.1"])
+    assert methods["ifmatch"].cfg.infer.chamfer_trim == pytest.approx(0.1)
+    plain, _ = build_methods(["ifmatch"])
+    assert plain["ifmatch"].cfg.infer.chamfer_trim == 0.0
+    with pytest.raises(InputError):
+        build_methods(["ifmatch"], infer_overrides=["infer.no_such_key=1"])
+    args = _parser().parse_args(["evaluate", "--benchmark", "x", "--out", "y", "--set", "infer.chamfer_trim=0.1",
+                                 "--set", "infer.time_budget_s=none"])
+    assert args.infer_overrides == ["infer.chamfer_trim=0.1", "infer.time_budget_s=none"]
