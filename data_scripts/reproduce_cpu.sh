@@ -47,9 +47,25 @@ ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_upstream_seed1/la
     --out results/bench4_upstream_seed1
 python data_scripts/seed_spread.py results/bench4_ifmatch/results.json results/bench4_upstream_seed1/results.json \
     --labels "seed 0 (shipped),seed 1" --out results/seed_spread.md
-# the paper-weight model of the earlier README (runs/cpu_seed0), for the table's comparison column
+# the paper-weight model of the earlier README (runs/cpu_seed0), the trim option (reported, chosen in step 6),
+# the surface-only baseline with the public code's weights; one table with every column and curve
 ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed0/last.pt --methods ifmatch \
     --out results/bench4_paper_seed0
+ifmatch evaluate --benchmark data/bench4 --methods ifmatch --set infer.chamfer_trim=0.1 \
+    --out results/bench4_upstream_trim01
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_upstream_seed0 --loss-weights upstream \
+    --set loss.sdr=0 --set loss.sdr_surface=0 --set loss.smooth=0 --set loss.vol=0 --set train.max_minutes=none
+ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_upstream_seed0/last.pt \
+    --methods surface_only --out results/bench4_surface_only_upstream
+python data_scripts/merge_tables.py results/bench4_paper_seed0/results.json results/bench4_ifmatch/results.json \
+    results/bench4_surface_only/results.json results/bench4_upstream_trim01/results.json \
+    results/bench4_surface_only_upstream/results.json \
+    --rename "results/bench4_paper_seed0/results.json:ifmatch=ifmatch (paper weights)" \
+    --rename "results/bench4_ifmatch/results.json:ifmatch=ifmatch (shipped)" \
+    --rename "results/bench4_surface_only/results.json:surface_only=surface_only (paper weights)" \
+    --rename "results/bench4_upstream_trim01/results.json:ifmatch=ifmatch trim 0.1" \
+    --rename "results/bench4_surface_only_upstream/results.json:surface_only=surface_only (upstream weights)" \
+    --curves docs/results/bench4 --out docs/results/bench4/table_all_methods.md
 
 # 6. inference choice on an independent validation stream (seed 101), never on the test bodies
 python data_scripts/select_on_validation.py --out results/validation_trim_upstream
