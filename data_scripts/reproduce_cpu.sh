@@ -26,23 +26,25 @@ python data_scripts/select_on_validation.py --bench data/valbench4_models --out 
 python data_scripts/export_model.py runs/cpu_upstream_seed0/last.pt ifmatch/assets/model_cpu.pt \
     --command "ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --loss-weights upstream --set train.max_minutes=none"
 
-# 4. the benchmark: every variant of the first 6 test bodies, seed 0
-python data_scripts/subset_split.py data/humans_cpu data/test6 -n 6
-ifmatch data variants --data data/test6 --out data/bench6 --seed 0
-ifmatch evaluate --benchmark data/bench6 --checkpoint ifmatch/assets/model_cpu.pt \
-    --methods ifmatch,euclidean,zoomout --out results/bench6_ifmatch
-ifmatch evaluate --benchmark data/bench6 --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
-    --methods surface_only --out results/bench6_surface_only
+# a benchmark of every variant of the first N test bodies (seed 0), scored by the shipped model, Euclidean NN,
+# ZoomOut and the surface-only baseline: data/testN, data/benchN, results/benchN_{ifmatch,surface_only}
+bench_of_first() {
+    local n=$1
+    python data_scripts/subset_split.py data/humans_cpu "data/test$n" -n "$n"
+    ifmatch data variants --data "data/test$n" --out "data/bench$n" --seed 0
+    ifmatch evaluate --benchmark "data/bench$n" --checkpoint ifmatch/assets/model_cpu.pt \
+        --methods ifmatch,euclidean,zoomout --out "results/bench${n}_ifmatch"
+    ifmatch evaluate --benchmark "data/bench$n" --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
+        --methods surface_only --out "results/bench${n}_surface_only"
+}
+
+# 4. the 6-body benchmark
+bench_of_first 6
 python data_scripts/merge_tables.py results/bench6_ifmatch/results.json \
     results/bench6_surface_only/results.json --out results/bench6_table.md
 
 # 5. the README's 4-body table (data/test4, data/bench4), the spread over a second training seed
-python data_scripts/subset_split.py data/humans_cpu data/test4 -n 4
-ifmatch data variants --data data/test4 --out data/bench4 --seed 0
-ifmatch evaluate --benchmark data/bench4 --checkpoint ifmatch/assets/model_cpu.pt \
-    --methods ifmatch,euclidean,zoomout --out results/bench4_ifmatch
-ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
-    --methods surface_only --out results/bench4_surface_only
+bench_of_first 4
 ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_upstream_seed1/last.pt --methods ifmatch \
     --out results/bench4_upstream_seed1
 python data_scripts/seed_spread.py results/bench4_ifmatch/results.json results/bench4_upstream_seed1/results.json \

@@ -82,9 +82,9 @@ def main(argv=None) -> int:
     text = "\n".join(lines)
     atomic_write_bytes(args.out / "selection.md", (text + "\n").encode())
     atomic_write_bytes(args.out / "selection.json", json.dumps(
-        {"seed": args.seed, "candidates": {k: {"checkpoint": str(c), "overrides": o} for k, (c, o) in candidates.items()},
-         "errors": table, "mean": mean,
-         "best_per_variant": choice}, indent=1).encode())
+        {"seed": args.seed,
+         "candidates": {k: {"checkpoint": str(c), "overrides": o} for k, (c, o) in candidates.items()},
+         "errors": table, "mean": mean, "best_per_variant": choice}, indent=1).encode())
     print(text)
     return 0
 

@@ -825,7 +825,8 @@ def plot_noise_sweep(noise: Mapping[str, Any]):
     from .plots import plot_sweep
 
     fig, ax = plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
-                         ylabel="mean geodesic error x 100", logx=True, title="20% outliers + Gaussian noise on the rest")
+                         ylabel="mean geodesic error x 100", logx=True,
+                         title="20% outliers + Gaussian noise on the rest")
     ax.set_xticks(noise["levels"], [f"{s:g}" for s in noise["levels"]])
     ax.minorticks_off()
     return fig, ax

@@ -588,7 +588,9 @@ def add_cli(sub) -> None:
     p.add_argument("--preset", default="cpu", help="quick | cpu | paper (default: cpu)")
     p.add_argument("--data", required=True, type=Path, help="folder written by `ifmatch data humans`")
     p.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, figures)")
-    p.add_argument("--loss-weights", default=None, choices=("paper", "upstream"),
+    from .config import LOSS_WEIGHTS
+
+    p.add_argument("--loss-weights", default=None, choices=sorted(LOSS_WEIGHTS),
                    help="replace the preset's whole loss section by a named weight set (config.LOSS_WEIGHTS): "
                    "paper (the presets' default) or upstream (the public code's); --set applies after it")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

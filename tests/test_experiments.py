@@ -244,7 +244,8 @@ def test_training_size_sweep_tiny(humans_dir, tiny_bench, tmp_path, monkeypatch)
 
 def _ts_result(sizes, data_dir=None, **kw):
     r = {"sizes": list(sizes), "variants": ["remeshed"], "methods": ["ifmatch", "surface_only"], "preset": "cpu",
-         "seed": 0, "errors": {"remeshed": {"ifmatch": [float(n) for n in sizes], "surface_only": [n + 0.5 for n in sizes]}},
+         "seed": 0,
+         "errors": {"remeshed": {"ifmatch": [float(n) for n in sizes], "surface_only": [n + 0.5 for n in sizes]}},
          "train_seconds": {"ifmatch": [1.0] * len(sizes), "surface_only": [2.0] * len(sizes)}}
     if data_dir:
         r["data_dirs"] = [data_dir] * len(sizes)
