@@ -9,16 +9,16 @@ export OMP_NUM_THREADS=1   # one torch thread: two OpenMP threads crawl when any
 ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 --topology notoes_collapse10pc
 
 # 2. the model (paper losses and weights, cpu preset sizes) and the surface-only template baseline
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed0 --set train.num_threads=1
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_seed0 \
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed0 --resume --set train.num_threads=1
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_seed0 --resume \
     --set loss.sdr=0 --set loss.smooth=0 --set loss.vol=0 --set train.num_threads=1
 
 # 3. the same model with the public code's loss weights, two seeds; a validation split (seed 101) chooses
 #    between the four models (weight set by the two-seed mean, then the better seed), and the choice ships
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --set train.seed=1 --set train.max_minutes=none
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --loss-weights upstream \
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --resume --set train.seed=1 --set train.max_minutes=none
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --resume --loss-weights upstream \
     --set train.max_minutes=none
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed1 --loss-weights upstream \
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed1 --resume --loss-weights upstream \
     --set train.seed=1 --set train.max_minutes=none
 python data_scripts/select_on_validation.py --bench data/valbench4_models --out results/validation_models \
     --variants remeshed,noisy_cloud,missing_parts,outliers_noise,clutter \
@@ -55,7 +55,7 @@ ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed0/last.pt --m
     --out results/bench4_paper_seed0
 ifmatch evaluate --benchmark data/bench4 --methods ifmatch --set infer.chamfer_trim=0.1 \
     --out results/bench4_upstream_trim01
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_upstream_seed0 --loss-weights upstream \
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_upstream_seed0 --resume --loss-weights upstream \
     --set loss.sdr=0 --set loss.sdr_surface=0 --set loss.smooth=0 --set loss.vol=0 --set train.max_minutes=none
 ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_upstream_seed0/last.pt \
     --methods surface_only --out results/bench4_surface_only_upstream

@@ -387,18 +387,31 @@ def epoch_permutation(seed: int, epoch: int, n: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch, 7]).permutation(n)
 
 
-def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, progress: bool = True,
-          device: str = "cpu") -> dict:
+def check_out_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
+    """Refuse to start a fresh run over an existing ``last.pt`` unless asked to (``overwrite``).
+
+    Without this guard a forgotten ``--resume`` silently replaces hours of training by step 0.
+    """
+    ckpt = Path(out_dir) / "last.pt"
+    if ckpt.exists() and not resume and not overwrite:
+        raise InputError(f"{ckpt} already exists: pass --resume (resume=True) to continue it, --overwrite "
+                         "(overwrite=True) to start again from step 0, or choose another output folder")
+
+
+def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwrite: bool = False,
+          progress: bool = True, device: str = "cpu") -> dict:
     """Train ``cfg`` on ``data``, writing ``out_dir/{last.pt, config.json, log.jsonl, loss_curves.png}``.
 
     Returns a summary dict (steps, seconds, last terms). Killing the process loses at most the steps since
-    the last checkpoint; ``resume=True`` continues from ``out_dir/last.pt`` (same config required).
+    the last checkpoint; ``resume=True`` continues from ``out_dir/last.pt`` (same config required). A fresh
+    run into a folder that already holds ``last.pt`` is an ``InputError`` unless ``overwrite=True``.
     """
     from .config import from_dict, save_config
     from .losses import total_loss
     from .model import IFMatchModel
 
     out_dir = Path(out_dir)
+    check_out_dir(out_dir, resume=resume, overwrite=overwrite)
     started_dist = _maybe_init_distributed()
     rank, world = _dist_info()
     T = cfg.train
@@ -596,6 +609,8 @@ def add_cli(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set loss.sdr=0 (repeatable; strict)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start from step 0 even if OUT/last.pt exists (without it, or --resume, that is an error)")
     p.add_argument("--limit", type=int, default=None, help="use only the first N training shapes")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--workers", type=int, default=2, help="preprocessing processes")
@@ -613,8 +628,10 @@ def _cli_train(args: argparse.Namespace) -> int:
     if args.loss_weights:
         cfg = replace(cfg, loss=loss_preset(args.loss_weights))
     cfg = apply_overrides(cfg, args.overrides)
+    check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)  # before minutes of preprocessing
     data = load_training_set(args.data, cfg, limit=args.limit, workers=args.workers, progress=not args.no_progress)
-    summary = train(cfg, data, args.out, resume=args.resume, progress=not args.no_progress, device=args.device)
+    summary = train(cfg, data, args.out, resume=args.resume, overwrite=args.overwrite,
+                    progress=not args.no_progress, device=args.device)
     if summary["rank"] == 0:
         print(json.dumps({k: v for k, v in summary.items() if k != "last"} | {"total": summary["last"].get("total")}))
     return 0

@@ -149,7 +149,7 @@ if STAND_IN:
     cfg = config.apply_overrides(config.get_preset("quick"),
                                  ["train.max_steps=60" if QUICK else "train.max_steps=400", "train.max_minutes=none"])
     data = train.load_training_set(DATA, cfg, progress=False)
-    summary = train.train(cfg, data, OUT / "stand_in", progress=False)
+    summary = train.train(cfg, data, OUT / "stand_in", overwrite=True, progress=False)  # retrained on each run
     CKPT = OUT / "stand_in" / "last.pt"
     print(f"STAND-IN model (quick preset): {summary['steps']} steps in {summary['seconds']:.0f} s, "
           f"last total loss {summary['last']['total']:.3g}")

@@ -192,6 +192,27 @@ def test_resume_in_process_continues_exactly(quick_run, train_set, tmp_path, mon
     assert _losses(rows) == _losses(quick_run["rows"][:20])
 
 
+def test_fresh_run_over_a_checkpoint_is_refused_and_keeps_it(train_set, tmp_path):
+    run = tmp_path / "run"
+    T.train(quick_cfg("train.max_steps=2", "train.log_every=1"), train_set, run, progress=False)
+    before = (run / "last.pt").read_bytes(), (run / "log.jsonl").read_text()
+    with pytest.raises(InputError, match="already exists.*--resume.*--overwrite"):
+        T.train(quick_cfg("train.max_steps=3"), train_set, run, progress=False)
+    assert ((run / "last.pt").read_bytes(), (run / "log.jsonl").read_text()) == before
+    summary = T.train(quick_cfg("train.max_steps=1"), train_set, run, overwrite=True, progress=False)
+    assert summary["steps"] == 1 and T.read_checkpoint(run / "last.pt")["step"] == 1
+
+
+def test_cli_refuses_a_fresh_run_over_a_checkpoint_before_preprocessing(tmp_path, monkeypatch, capsys):
+    from ifmatch import cli
+
+    (tmp_path / "last.pt").write_bytes(b"hours of training")
+    monkeypatch.setattr(T, "load_training_set", lambda *a, **k: pytest.fail("preprocessed before the check"))
+    rc = cli.main(["train", "--preset", "quick", "--data", str(tmp_path / "no_data"), "--out", str(tmp_path)])
+    assert rc != 0 and "already exists" in capsys.readouterr().err
+    assert (tmp_path / "last.pt").read_bytes() == b"hours of training"
+
+
 def test_resume_without_checkpoint_starts_from_scratch(train_set, quick_run, tmp_path):
     cfg = quick_cfg("train.max_steps=2", "train.log_every=1")
     summary = T.train(cfg, train_set, tmp_path / "new", resume=True, progress=False)
