@@ -15,7 +15,8 @@ ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_se
 
 # 3. the same model with the public code's loss weights, two seeds; a validation split (seed 101) chooses
 #    between the four models (weight set by the two-seed mean, then the better seed), and the choice ships
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --resume --set train.seed=1 --set train.max_minutes=none
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed1 --resume \
+    --set train.seed=1 --set train.max_minutes=none
 ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --resume --loss-weights upstream \
     --set train.max_minutes=none
 ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed1 --resume --loss-weights upstream \
@@ -55,8 +56,9 @@ ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed0/last.pt --m
     --out results/bench4_paper_seed0
 ifmatch evaluate --benchmark data/bench4 --methods ifmatch --set infer.chamfer_trim=0.1 \
     --out results/bench4_upstream_trim01
-ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_upstream_seed0 --resume --loss-weights upstream \
-    --set loss.sdr=0 --set loss.sdr_surface=0 --set loss.smooth=0 --set loss.vol=0 --set train.max_minutes=none
+ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_upstream_seed0 --resume \
+    --loss-weights upstream --set loss.sdr=0 --set loss.sdr_surface=0 --set loss.smooth=0 --set loss.vol=0 \
+    --set train.max_minutes=none
 ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_upstream_seed0/last.pt \
     --methods surface_only --out results/bench4_surface_only_upstream
 python data_scripts/merge_tables.py results/bench4_paper_seed0/results.json results/bench4_ifmatch/results.json \

@@ -1,4 +1,5 @@
-"""The small table scripts of data_scripts/ (the README's tables go through them)."""
+"""The scripts of data_scripts/: the small table scripts (the README's tables go through them) and the
+reproduction script's command lines."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from _fixtures import subprocess_env
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "data_scripts"
@@ -58,3 +60,31 @@ def test_merge_training_size_script_writes_one_table(tmp_path):
     assert "three sizes" in (tmp_path / "out" / "training_size.md").read_text()
     p = _run("merge_training_size.py", str(tmp_path / "missing.json"), "--out", str(tmp_path / "o2"))
     assert p.returncode != 0 and "no such file" in p.stderr
+
+
+def _shell_commands(script: Path, program: str) -> list[list[str]]:
+    """The ``program ...`` command lines of a shell script, continuation lines joined, comments dropped."""
+    import shlex
+
+    text = script.read_text().replace("\\\n", " ")
+    lines = [ln.strip() for ln in text.splitlines()]
+    return [shlex.split(ln, comments=True) for ln in lines if ln.startswith(program + " ")]
+
+
+def test_every_ifmatch_command_of_reproduce_cpu_parses():
+    """A typo in an option of the reproduction script fails here, not hours into a run."""
+    from ifmatch.cli import build_parser
+
+    commands = _shell_commands(SCRIPTS / "reproduce_cpu.sh", "ifmatch")
+    assert len(commands) >= 10
+    parser = build_parser()
+    for argv in commands:
+        if any("$" in a for a in argv):  # shell variables (the bench_of_first function) are filled at run time
+            continue
+        try:
+            args = parser.parse_args(argv[1:])
+        except SystemExit:
+            pytest.fail(f"reproduce_cpu.sh: `{' '.join(argv)}` does not parse")
+        assert getattr(args, "func", None), argv
+        if argv[1] == "train":
+            assert args.resume, f"reproduce_cpu.sh must resume its trainings: {' '.join(argv)}"
