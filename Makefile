@@ -6,7 +6,7 @@ STAMP := $(VENV)/.ifmatch-installed
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 export PIP_DISABLE_PIP_VERSION_CHECK = 1
 
-.PHONY: env demo test test-lib test-notebooks bench clean
+.PHONY: env demo test test-lib test-notebooks full-notebook bench clean
 
 env: $(STAMP)
 
@@ -28,6 +28,13 @@ test-notebooks: env
 	@if ls notebooks/*.ipynb >/dev/null 2>&1; then \
 	  IFMATCH_MODE=quick $(PY) -m pytest --nbval-lax --nbval-current-env --nbval-cell-timeout=900 -q -p no:cacheprovider notebooks/; \
 	else echo "no notebooks yet"; fi
+
+# Execute one notebook in full mode into docs/notebooks/NB_full.ipynb, e.g. `make full-notebook NB=06_robustness`
+# (minutes to hours: see the notebook's Runtime section; it reuses the project's folders when they exist).
+full-notebook: env
+	@test -n "$(NB)" -a -f notebooks/$(NB).ipynb || { echo "usage: make full-notebook NB=06_robustness"; exit 2; }
+	cd notebooks && IFMATCH_MODE=full ../$(PY) -m jupyter nbconvert --to notebook --execute $(NB).ipynb \
+	  --ExecutePreprocessor.timeout=-1 --output-dir ../docs/notebooks --output $(NB)_full.ipynb
 
 bench: env
 	$(PY) -m ifmatch.bench preprocess
