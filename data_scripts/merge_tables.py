@@ -66,11 +66,11 @@ def main() -> None:
     if a.out:
         a.out.write_text(text)
     if a.curves:
-        from ifmatch.evaluate import _plot_curves
+        from ifmatch.evaluate import write_curves_figure
 
         a.curves.mkdir(parents=True, exist_ok=True)
         for v, c in curves.items():
-            _plot_curves(a.curves / f"curves_{v}.png", v, c)
+            write_curves_figure(a.curves / f"curves_{v}.png", v, c)
         print(f"wrote {len(curves)} curve figures to {a.curves}")
 
 

@@ -424,7 +424,9 @@ def _jsonable(x: Any) -> Any:  # one implementation for every JSON record of the
     return jsonable(x)
 
 
-def _plot_curves(path: Path, variant: str, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> Path:
+def write_curves_figure(path: Path, variant: str, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> Path:
+    """Write one variant's accuracy curves (every method; thresholds on the tables' x 100 scale) to ``path``
+    atomically; also used by ``data_scripts/merge_tables.py --curves``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -810,7 +812,7 @@ def _write_outputs(res: BenchmarkResults, variants: list[str], methods: list[str
     # curves
     for v in variants:
         if res.curves.get(v):
-            files[f"curves_{v}.png"] = _plot_curves(out / f"curves_{v}.png", v, res.curves[v])
+            files[f"curves_{v}.png"] = write_curves_figure(out / f"curves_{v}.png", v, res.curves[v])
     files["results.json"] = out / "results.json"
     atomic_write_bytes(out / "results.json", json.dumps(_jsonable(res.to_json()), indent=1).encode())
 
