@@ -11,7 +11,7 @@ trainings (`ifmatch experiments ablations --preset cpu`).
 import argparse
 from pathlib import Path
 
-from ifmatch.evaluate import evaluate_benchmark
+from ifmatch.eval.benchmark import evaluate_benchmark
 from ifmatch.match import Matcher
 
 

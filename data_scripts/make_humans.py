@@ -11,7 +11,7 @@ import sys
 
 from ifmatch.cli import _one_line
 from ifmatch.errors import IfmatchError
-from ifmatch.humans import add_arguments, run_cli
+from ifmatch.data.humans import add_arguments, run_cli
 
 
 def main(argv: list[str] | None = None) -> int:

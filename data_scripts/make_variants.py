@@ -6,7 +6,7 @@ Example::
     python data_scripts/make_variants.py --data data/humans --out data/variants --seed 0 \
         --variants clutter,outliers --set clutter.fraction=0.2
 
-See ``ifmatch data variants --help`` and :mod:`ifmatch.corrupt`.
+See ``ifmatch data variants --help`` and :mod:`ifmatch.data.corrupt`.
 """
 
 import sys

@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
-    from ifmatch.experiments import merge_training_size, write_training_size
+    from ifmatch.studies.experiments import merge_training_size, write_training_size
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("results", nargs="+", type=Path, help="training_size.json of each run")

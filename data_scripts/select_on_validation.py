@@ -2,7 +2,7 @@
 """Choose inference hyper-parameters of the shipped model on a **validation** split, never on the test bodies.
 
 The validation bodies are the held-out split of an independent anny stream (``--seed 101``; the training and
-test bodies of data/humans_cpu come from seed 0's streams, see ``ifmatch.humans``). Each candidate setting is
+test bodies of data/humans_cpu come from seed 0's streams, see ``ifmatch.data.humans``). Each candidate setting is
 scored on the same corrupted copies of them; the table says which is best per variant and on average.
 
     python data_scripts/select_on_validation.py            # makes data/val4 and data/valbench4 if missing
@@ -33,9 +33,9 @@ VARIANTS = ["noisy_cloud", "clutter", "clutter_20"]
 
 
 def main(argv=None) -> int:
-    from ifmatch import corrupt, humans
-    from ifmatch.evaluate import evaluate_benchmark
-    from ifmatch.io import atomic_write_bytes
+    from ifmatch.data import corrupt, humans
+    from ifmatch.eval.benchmark import evaluate_benchmark
+    from ifmatch.data.io import atomic_write_bytes
     from ifmatch.match import Matcher, default_checkpoint
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])

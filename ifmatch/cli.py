@@ -20,14 +20,14 @@ from .errors import IfmatchError
 
 # (group, module): group None means a top-level subcommand, "data" means `ifmatch data <name>`.
 COMMAND_MODULES: list[tuple[str | None, str]] = [
-    ("data", "ifmatch.humans"),
-    ("data", "ifmatch.corrupt"),
-    (None, "ifmatch.sampling"),
+    ("data", "ifmatch.data.humans"),
+    ("data", "ifmatch.data.corrupt"),
+    (None, "ifmatch.data.sampling"),
     (None, "ifmatch.train"),
     (None, "ifmatch.match"),
-    (None, "ifmatch.evaluate"),
-    (None, "ifmatch.experiments"),
-    (None, "ifmatch.demo"),
+    (None, "ifmatch.eval.benchmark"),
+    (None, "ifmatch.studies.experiments"),
+    (None, "ifmatch.studies.demo"),
 ]
 
 

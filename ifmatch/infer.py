@@ -32,7 +32,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from .errors import InputError
-from .io import Normalisation, Shape, normalise
+from .data.io import Normalisation, Shape, normalise
 
 log = logging.getLogger(__name__)
 
@@ -399,7 +399,7 @@ class Fitter:
         return [self.fit(s, seed=seed) for s in tqdm(shapes, desc="fit", disable=not progress, unit="shape")]
 
     def _mesh_samples(self, v: np.ndarray, f: np.ndarray, seed: int) -> dict:
-        from .sampling import preprocess_mesh
+        from .data.sampling import preprocess_mesh
 
         I = self.cfg.infer
         return preprocess_mesh(v, f, n_surface=I.n_points * 2, n_volume=I.n_points * 8, seed=seed, normalise=False)
@@ -409,7 +409,7 @@ class Fitter:
         return self.cache_dir / f"fit-{key}.npz"
 
     def _save_cached(self, key: str, res: FitResult) -> None:
-        from .cache import atomic_save_npz
+        from .data.cache import atomic_save_npz
 
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         atomic_save_npz(self._cache_path(key), key=np.array(key), latent=res.latent.numpy(), rotation=res.rotation,

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import InputError
-from .io import Shape
+from .data.io import Shape
 
 
 @dataclass
@@ -99,7 +99,7 @@ class Matcher:
     """Fits shapes with a checkpoint and maps pairs; fits are cached per shape.
 
     ``Matcher(checkpoint).match(src, tgt)`` returns a :class:`MatchResult`; ``matcher(src, tgt)`` returns just
-    the map, with the same signature as the baselines in :mod:`ifmatch.baselines`.
+    the map, with the same signature as the baselines in :mod:`ifmatch.eval.baselines`.
     """
 
     def __init__(self, checkpoint: Path | None = None, *, overrides: list[str] | None = None,
@@ -175,7 +175,7 @@ def add_cli(sub) -> None:
 
 
 def _cli_match(args: argparse.Namespace) -> int:
-    from .io import load_shape, save_map
+    from .data.io import load_shape, save_map
 
     t_all = time.perf_counter()
     src = load_shape(args.source)
@@ -191,7 +191,7 @@ def _cli_match(args: argparse.Namespace) -> int:
     print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
           + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
     if args.render:
-        from .render import render_pair_colour_transfer
+        from .viz.render import render_pair_colour_transfer
 
         render_pair_colour_transfer(src.vertices, src.faces, tgt.vertices, tgt.faces, p2p, path=args.render)
         print(f"wrote {args.render}")

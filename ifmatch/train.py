@@ -253,7 +253,7 @@ class StepLoss(nn.Module):
 # ----------------------------------------------------------------------------------------------------------
 def atomic_torch_save(obj: Any, path: Path) -> None:
     """Write ``obj`` to ``path`` so that a kill at any moment leaves either the old file or the new one."""
-    from .cache import atomic_write
+    from .data.cache import atomic_write
 
     atomic_write(path, lambda fh: torch.save(obj, fh))
 
@@ -523,7 +523,7 @@ def _truncate_log(path: Path, step: int) -> None:
         if int(row.get("step", 0)) <= step:
             keep.append(line)
     if len(keep) != len(lines):
-        from .cache import atomic_write
+        from .data.cache import atomic_write
 
         atomic_write(path, lambda fh: fh.write("".join(x + "\n" for x in keep).encode()))
 
@@ -545,9 +545,9 @@ def _write_loss_figure(out_dir: Path) -> None:
     # figure of a notebook that trains vanish
     from matplotlib.figure import Figure
 
-    from .plots import plot_loss_curves
+    from .viz.plots import plot_loss_curves
 
-    from .plots import BOOKKEEPING
+    from .viz.plots import BOOKKEEPING
 
     # switched-off terms are exactly 0 and have no place on a log axis; the total goes on its own panel
     terms = [k for k in rows[-1] if k not in BOOKKEEPING and k != "total"
@@ -566,8 +566,8 @@ def _write_loss_figure(out_dir: Path) -> None:
 def load_training_set(data_dir: Path, cfg, *, split: str = "train", workers: int = 1, limit: int | None = None,
                       progress: bool = True) -> TrainingSet:
     """Preprocess (cached) the template and the ``split`` shapes of a humans folder, and hold them in memory."""
-    from .io import load_mesh
-    from .sampling import preprocess_cached, preprocess_many
+    from .data.io import load_mesh
+    from .data.sampling import preprocess_cached, preprocess_many
 
     data_dir = Path(data_dir)
     split_file = data_dir / "split.json"

@@ -67,7 +67,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import ifmatch
-from ifmatch import baselines, config, geodesics, humans, io, match, metrics, model, plots, render, sampling
+from ifmatch.eval import baselines, geodesics, metrics
+from ifmatch import config, match, model
+from ifmatch.data import humans, io, sampling
+from ifmatch.viz import plots, render
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -87,13 +90,13 @@ print(f"topology {TOPOLOGY}, {N_TRAIN} train + {N_TEST} test bodies, output in {
 
 
 # %% [markdown]
-# A small helper to show an image array (what every `ifmatch.render` function returns) without axes.
+# A small helper to show an image array (what every `ifmatch.viz.render` function returns) without axes.
 # Showing renders through matplotlib keeps the notebook robust without a display: no pyvista widget, no
 # jupyter backend.
 
 # %%
 def show(image, title=None, width=6, path=None):
-    """`ifmatch.plots.show_image` with this notebook's default width."""
+    """`ifmatch.viz.plots.show_image` with this notebook's default width."""
     plots.show_image(image, title, width, path)
 
 
@@ -117,8 +120,8 @@ def show(image, title=None, width=6, path=None):
 # The paper trains on SURREAL (SMPL bodies); those files are not freely redistributable. We use **anny**,
 # an offline parametric body model that ships its assets: every anny body of one topology has the same
 # vertices in the same order, so **the ground-truth map between two bodies is the identity on vertex
-# indices**. `ifmatch.humans.make_humans` samples adult body shapes from anny's WHO-calibrated prior and poses
-# from `ifmatch.poses` (activity templates such as walking, sitting, arms up, plus 10% strongly bent
+# indices**. `ifmatch.data.humans.make_humans` samples adult body shapes from anny's WHO-calibrated prior and poses
+# from `ifmatch.data.poses` (activity templates such as walking, sitting, arms up, plus 10% strongly bent
 # bodies), rejects grossly self-intersecting draws, and writes the layout described in `DEVELOPING.md`:
 # `template.ply` (the mean body in the rest A-pose), `meshes/tr_reg_XXX.ply`, `keypoints.npz`, `split.json`
 # and `params.json`.
@@ -326,7 +329,7 @@ assert min(rows) > 0.5
 #
 # The paper's point is robustness: trained on clean watertight meshes, it is evaluated on remeshed meshes,
 # point clouds of varying density, noise, clutter, outliers, missing parts (and real depth scans).
-# `ifmatch.corrupt` makes each variant with ground truth: for every output point, the clean vertex it came
+# `ifmatch.data.corrupt` makes each variant with ground truth: for every output point, the clean vertex it came
 # from, or `-1` for clutter/outlier points (drawn black below). Colours are the clean body's coordinate
 # colours carried through that ground truth, so a correct method would reproduce exactly these pictures.
 # Notebook 01 looks at them one by one.

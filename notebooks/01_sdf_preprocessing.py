@@ -73,7 +73,8 @@ import numpy as np
 import trimesh
 
 import ifmatch
-from ifmatch import corrupt, humans, io, plots, render, sampling, sdf
+from ifmatch.data import corrupt, humans, io, sampling, sdf
+from ifmatch.viz import plots, render
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -97,7 +98,7 @@ print(f"{TOPOLOGY}: {template.n_vertices} vertices; {N_SURFACE} surface / {N_VOL
 
 # %%
 def show(image, title=None, width=6, path=None):
-    """`ifmatch.plots.show_image` with this notebook's default width."""
+    """`ifmatch.viz.plots.show_image` with this notebook's default width."""
     plots.show_image(image, title, width, path)
 
 
@@ -387,7 +388,7 @@ assert np.array_equal(second["volume_sdf"], body_pre["volume_sdf"]), "same as th
 # ## 8. The benchmark variants
 #
 # Training uses clean watertight meshes only; the evaluation corrupts the **test** bodies
-# (`ifmatch.corrupt`, `ifmatch data variants`). Each variant returns points (and faces for mesh variants)
+# (`ifmatch.data.corrupt`, `ifmatch data variants`). Each variant returns points (and faces for mesh variants)
 # plus `gt`: for every output point the clean vertex it came from, `-1` for clutter and outlier points.
 # `render.gt_colours` turns that ground truth into colours — the clean body's coordinate colour for each
 # point, black for `-1` — so the pictures below show what a perfect matcher would return. Quick mode uses

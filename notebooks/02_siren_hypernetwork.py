@@ -76,7 +76,9 @@ import numpy as np
 import torch
 
 import ifmatch
-from ifmatch import config, humans, io, losses, model, nets, plots, render, sampling, sdf
+from ifmatch import config, losses, model, nets
+from ifmatch.data import humans, io, sampling, sdf
+from ifmatch.viz import plots, render
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -217,8 +219,8 @@ assert stats["too small"]["out_std"] < 1e-3 * stats["SIREN"]["out_std"]         
 # %% [markdown]
 # ## 2 · Fitting one body's SDF with one SIREN
 #
-# We take one anny body (`ifmatch.humans.make_humans` writes the template and bodies in the canonical
-# frame) and preprocess it exactly as training does (`ifmatch.sampling.preprocess_mesh`): normalise it into
+# We take one anny body (`ifmatch.data.humans.make_humans` writes the template and bodies in the canonical
+# frame) and preprocess it exactly as training does (`ifmatch.data.sampling.preprocess_mesh`): normalise it into
 # the unit sphere, sample surface points with their normals, and near-surface + uniform volume points with
 # their exact signed distances (negative inside).
 
@@ -357,7 +359,7 @@ assert sign_ok > 0.97
 
 # %% [markdown]
 # A slice through the body: the frontal plane $z = z_\text{pelvis}$ of the normalised frame (through the
-# pelvis, so that the torso is cut), exact SDF against the fitted SIREN, with `ifmatch.plots.plot_sdf_slice`.
+# pelvis, so that the torso is cut), exact SDF against the fitted SIREN, with `ifmatch.viz.plots.plot_sdf_slice`.
 
 # %%
 def exact_fn(P):
@@ -385,7 +387,7 @@ plt.show()
 # The SIREN is a continuous function; to look at the surface it represents we evaluate it on a regular grid
 # and extract the zero level set with marching cubes (`igl.marching_cubes`, from libigl, which the project
 # pins). libigl expects the grid values with **x varying fastest**, so we build the grid in $(z, y, x)$ order.
-# The mesh is then drawn with `ifmatch.render.render_shape` (pyvista, off screen), next to the real body.
+# The mesh is then drawn with `ifmatch.viz.render.render_shape` (pyvista, off screen), next to the real body.
 
 # %%
 import igl

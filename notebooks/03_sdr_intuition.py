@@ -76,13 +76,14 @@ from IPython.display import display
 from scipy.spatial import cKDTree
 
 import ifmatch
-from ifmatch import config, losses, sampling, sdr
+from ifmatch import config, losses, sdr
+from ifmatch.data import sampling
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
 
 # %% [markdown]
-# All sizes in one cell; the notebook owns its seeds. The sampling mimics `ifmatch.sampling`: most samples
+# All sizes in one cell; the notebook owns its seeds. The sampling mimics `ifmatch.data.sampling`: most samples
 # are surface points pushed off by Gaussian noise of two scales (DeepSDF's), a few are uniform in the square.
 
 # %%
@@ -226,7 +227,7 @@ assert np.all(np.sign(sigma_grid[0].numpy()[band & (np.abs(circle_sdf(grid2)) > 
 # ## 3 · A sphere in 3-D with `interpolated_sdf`: values and gradients
 #
 # The same in 3-D, on a sphere of radius 0.5 sampled like a preprocessed shape (the two Gaussian scales of
-# `ifmatch.sampling.SIGMAS`). Because $\hat\sigma$ is a differentiable function of the query, autograd gives
+# `ifmatch.data.sampling.SIGMAS`). Because $\hat\sigma$ is a differentiable function of the query, autograd gives
 # its gradient, which for an SDF should be the outward unit normal $x/\|x\|$: this gradient is what pulls the
 # deformed points of DeFieldNet onto the right level set.
 

@@ -76,7 +76,9 @@ import numpy as np
 import torch
 
 import ifmatch
-from ifmatch import config, errors, humans, io, mode, model, plots, render
+from ifmatch import config, errors, mode, model
+from ifmatch.data import humans, io
+from ifmatch.viz import plots, render
 from ifmatch import train as T
 
 print(ifmatch.mode.banner())

@@ -52,7 +52,7 @@
 #   notebook says so.
 #
 # ## What is simplified
-# * Bodies and corruptions are synthetic (anny bodies, `ifmatch.corrupt` variants), so the ground truth is
+# * Bodies and corruptions are synthetic (anny bodies, `ifmatch.data.corrupt` variants), so the ground truth is
 #   exact; notebook 06 runs the benchmarks.
 # * One fit per shape (the retrieval initialisation picks the best training latent, no restarts), no
 #   rotation search: the inputs are upright in the canonical frame.
@@ -83,7 +83,10 @@ import torch
 from scipy.spatial import cKDTree
 
 import ifmatch
-from ifmatch import baselines, config, corrupt, errors, geodesics, humans, infer, io, match, metrics, mode, plots, render
+from ifmatch.eval import baselines, geodesics, metrics
+from ifmatch import config, errors, infer, match, mode
+from ifmatch.data import corrupt, humans, io
+from ifmatch.viz import plots, render
 from ifmatch import train as T
 
 print(ifmatch.mode.banner())
@@ -103,7 +106,7 @@ torch.set_num_threads(1 if QUICK else 2)
 
 
 def show(image, title=None, width=7, path=None):
-    """`ifmatch.plots.show_image` with this notebook's default width."""
+    """`ifmatch.viz.plots.show_image` with this notebook's default width."""
     plots.show_image(image, title, width, path)
 
 # %% [markdown]

@@ -26,11 +26,11 @@
 #
 # ## Learning goals
 # After this notebook you can
-# 1. build a benchmark from held-out bodies with `ifmatch.corrupt.make_variants` and read its ground truth
+# 1. build a benchmark from held-out bodies with `ifmatch.data.corrupt.make_variants` and read its ground truth
 #    (`gt = -1` for clutter and outliers);
-# 2. run `ifmatch.evaluate.evaluate_benchmark` for several methods and read `table.md` and the accuracy
+# 2. run `ifmatch.eval.benchmark.evaluate_benchmark` for several methods and read `table.md` and the accuracy
 #    curves (Kim et al. 2011) the way Tables 1–2 are read;
-# 3. run the supplementary's two sweeps (`ifmatch.experiments.noise_sweep`, `clutter_sweep`) and interpret
+# 3. run the supplementary's two sweeps (`ifmatch.studies.experiments.noise_sweep`, `clutter_sweep`) and interpret
 #    error-versus-corruption curves;
 # 4. tell a quick-mode smoke result from a paper-scale result.
 #
@@ -40,7 +40,7 @@
 #   NN, sweeps at the supplementary's levels on 2,000-point clouds. About 2–3 minutes on 2 CPU cores.
 #   **The numbers are not meaningful**: the model has seen 60 steps of 8 bodies.
 # * **full** (default): the shipped cpu-preset model (`ifmatch.match.default_checkpoint()`), every variant of
-#   `ifmatch.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only) + the surface-only template model
+#   `ifmatch.data.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only) + the surface-only template model
 #   when its checkpoint is there. When the README's recipe has made the project's folders, full mode uses
 #   them: the 4 held-out bodies of `data/bench4` (the README's table: 10 variants x 4 bodies = 40 fits of
 #   ~15-30 s each, so ~20-40 min on 2 CPU cores with the surface-only model) and the sweeps of
@@ -88,7 +88,11 @@ from IPython import get_ipython
 from IPython.display import Markdown, display
 
 import ifmatch
-from ifmatch import baselines, config, corrupt, errors, evaluate, experiments, humans, match, mode, plots, train
+from ifmatch.eval import baselines, benchmark
+from ifmatch import config, errors, match, mode, train
+from ifmatch.data import corrupt, humans
+from ifmatch.studies import experiments
+from ifmatch.viz import plots
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -192,7 +196,7 @@ if SURFACE_ONLY is not None:
     methods["surface_only"] = match.Matcher(SURFACE_ONLY, overrides=["infer.use_sdr=false"],
                                             cache_dir=OUT / "fits_surface_only")
 t0 = time.perf_counter()
-res = evaluate.evaluate_benchmark(BENCH, methods, OUT / "results", clean_dir=DATA, progress=False,
+res = benchmark.evaluate_benchmark(BENCH, methods, OUT / "results", clean_dir=DATA, progress=False,
                                   seed=SEED, notes=[f"model: {MODEL_LABEL}, checkpoint {CKPT.name}"])
 print(f"benchmark: {time.perf_counter() - t0:.0f} s")
 display(Markdown((OUT / "results" / "table.md").read_text()))

@@ -36,7 +36,7 @@
 #
 # ## Learning goals
 # After this notebook you can
-# 1. express an ablation as config overrides for training and for inference (`ifmatch.experiments.ABLATIONS`)
+# 1. express an ablation as config overrides for training and for inference (`ifmatch.studies.experiments.ABLATIONS`)
 #    and see which ablations share a training;
 # 2. run the study with `experiments.run_ablations` (resumable; one training per distinct config) and read
 #    `ablations.md` with the paper's numbers beside ours;
@@ -97,7 +97,9 @@ from IPython import get_ipython
 from IPython.display import Markdown, display
 
 import ifmatch
-from ifmatch import config, corrupt, experiments, humans, io, mode
+from ifmatch import config, mode
+from ifmatch.data import corrupt, humans, io
+from ifmatch.studies import experiments
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()

@@ -32,7 +32,7 @@ def humans_dir(tmp_path_factory) -> Path:
     """6 training + 2 test anny bodies of the coarse topology (one shared folder for the session)."""
 
     def build():
-        from ifmatch.humans import make_humans
+        from ifmatch.data.humans import make_humans
 
         d = tmp_path_factory.mktemp("humans") / "data"
         make_humans(d, n_train=N_TRAIN, n_test=N_TEST, seed=0, topology=TOPOLOGY, progress=False)

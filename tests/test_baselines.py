@@ -5,11 +5,11 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from ifmatch.baselines import BASELINES, euclidean_nn, farthest_point_sample, zoomout
+from ifmatch.eval.baselines import BASELINES, euclidean_nn, farthest_point_sample, zoomout
 from ifmatch.errors import InputError
-from ifmatch.geodesics import GeodesicDistances
-from ifmatch.io import Shape
-from ifmatch.metrics import geodesic_error
+from ifmatch.eval.geodesics import GeodesicDistances
+from ifmatch.data.io import Shape
+from ifmatch.eval.metrics import geodesic_error
 
 
 def _asymmetric_blob(subdiv: int = 3) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from ifmatch.bench import BENCHMARKS, build_parser, fake_training_set, machine_info, train_step_flops
+from ifmatch.studies.bench import BENCHMARKS, build_parser, fake_training_set, machine_info, train_step_flops
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "IFMATCH_MODE": "quick"}
 

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from ifmatch.cache import (
+from ifmatch.data.cache import (
     KEY_FIELD,
     CacheWarning,
     atomic_save_npz,

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from ifmatch import corrupt as C
-from ifmatch import io as ifio
+from ifmatch.data import corrupt as C
+from ifmatch.data import io as ifio
 from ifmatch.cli import main as cli_main
 from ifmatch.errors import InputError
 

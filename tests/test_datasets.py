@@ -1,10 +1,10 @@
-"""Tests for ifmatch.datasets: tiny fake copies of each benchmark layout, written to tmp_path."""
+"""Tests for ifmatch.data.datasets: tiny fake copies of each benchmark layout, written to tmp_path."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from ifmatch.datasets import (
+from ifmatch.data.datasets import (
     SHREC19_PAIRS_FILE,
     SHREC19_PARTIAL,
     Dataset,
@@ -19,7 +19,7 @@ from ifmatch.datasets import (
     shrec19_pairs,
 )
 from ifmatch.errors import InputError
-from ifmatch.io import save_mesh
+from ifmatch.data.io import save_mesh
 
 
 def _sphere(k: int, subdivisions: int = 1):

@@ -13,7 +13,7 @@ import pytest
 import trimesh
 
 from ifmatch.errors import InputError
-from ifmatch.evaluate import (
+from ifmatch.eval.benchmark import (
     add_cli,
     build_methods,
     evaluate_benchmark,
@@ -21,8 +21,8 @@ from ifmatch.evaluate import (
     make_pairs,
     outlier_flag_counts,
 )
-from ifmatch.geodesics import GeodesicDistances, exact_geodesic
-from ifmatch.io import save_cloud, save_mesh
+from ifmatch.eval.geodesics import GeodesicDistances, exact_geodesic
+from ifmatch.data.io import save_cloud, save_mesh
 
 SHAPES = ["A", "B", "C"]
 # Bodies = scaled and shifted copies of one icosphere (one topology); normalised error is scale-free.
@@ -149,7 +149,7 @@ def run(bench, tmp_path_factory):
         calls.append((src.is_cloud, tgt.is_cloud))
         return _oracle(bench)(src, tgt)
 
-    from ifmatch.baselines import euclidean_nn
+    from ifmatch.eval.baselines import euclidean_nn
 
     methods = {"oracle": _oracle(bench), "euclidean": euclidean_nn, "wrong": _constant(bench, 0),
                "zoomout": fake_zoomout}
@@ -196,7 +196,7 @@ def test_known_wrong_map_scores_its_known_error(run, bench):
 def test_predictions_onto_clutter_are_charged_through_the_nearest_clean_vertex(bench, tmp_path):
     from scipy.spatial import cKDTree
 
-    from ifmatch.io import load_shape
+    from ifmatch.data.io import load_shape
 
     def to_clutter(src, tgt):  # every source point onto the target's first clutter point
         j = int(np.flatnonzero(_gt_of(bench, tgt) < 0)[0])
@@ -455,8 +455,8 @@ def test_build_methods_rejects_unknown_and_empty():
 
 def test_reads_what_corrupt_make_variants_writes(tmp_path):
     # the real writer of the layout: index, files, gt arrays, recorded clean sources
-    from ifmatch.baselines import euclidean_nn
-    from ifmatch.corrupt import make_variants
+    from ifmatch.eval.baselines import euclidean_nn
+    from ifmatch.data.corrupt import make_variants
 
     m = trimesh.creation.icosphere(2)
     (tmp_path / "h" / "meshes").mkdir(parents=True)

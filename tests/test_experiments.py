@@ -1,4 +1,4 @@
-"""Tests for ifmatch.experiments: the ablation table as data, a tiny ablation run, sweeps on a fake matcher."""
+"""Tests for ifmatch.studies.experiments: the ablation table as data, a tiny ablation run, sweeps on a fake matcher."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from _fixtures import humans_dir, quick_run, train_set  # noqa: F401  (session fixtures: anny bodies, a quick model)
-from ifmatch import experiments as ex
+from ifmatch.studies import experiments as ex
 from ifmatch.config import LOSS_WEIGHTS, apply_overrides, get_preset
 from ifmatch.errors import InputError
 
@@ -109,7 +109,7 @@ def test_check_orderings_skips_claims_without_their_ablations():
 # ----------------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tiny_bench(humans_dir, tmp_path_factory):  # noqa: F811
-    from ifmatch.corrupt import make_variants
+    from ifmatch.data.corrupt import make_variants
 
     d = tmp_path_factory.mktemp("exp_bench")
     make_variants(humans_dir, d, 0, variants=["noisy_cloud"], noisy_cloud={"n_points": 400})
@@ -150,7 +150,7 @@ def test_run_ablations_tiny(humans_dir, tiny_bench, tmp_path):  # noqa: F811
     import matplotlib
 
     matplotlib.use("Agg")
-    from ifmatch.io import load_shape
+    from ifmatch.data.io import load_shape
 
     test_name = json.loads((humans_dir / "split.json").read_text())["test"][0]
     shape = load_shape(humans_dir / "meshes" / f"{test_name}.ply")
@@ -164,7 +164,7 @@ def test_run_ablations_tiny(humans_dir, tiny_bench, tmp_path):  # noqa: F811
 # sweeps on fake matchers
 # ----------------------------------------------------------------------------------------------------------
 def test_clutter_and_noise_sweeps_on_fake_matchers(humans_dir, tmp_path):  # noqa: F811
-    from ifmatch.baselines import euclidean_nn
+    from ifmatch.eval.baselines import euclidean_nn
 
     def constant(src, tgt):
         return np.zeros(src.n_vertices, dtype=np.int64)

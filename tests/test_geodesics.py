@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from ifmatch.errors import InputError
-from ifmatch.geodesics import GeodesicDistances, exact_geodesic, surface_area, vertex_components
+from ifmatch.eval.geodesics import GeodesicDistances, exact_geodesic, surface_area, vertex_components
 
 
 def _bumpy_sphere(subdiv: int = 3) -> tuple[np.ndarray, np.ndarray]:

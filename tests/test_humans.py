@@ -11,7 +11,7 @@ import pytest
 import torch
 import trimesh
 
-from ifmatch import humans, poses
+from ifmatch.data import humans, poses
 from ifmatch.errors import InputError
 
 TOPO = "notoes_collapse10pc"

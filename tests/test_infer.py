@@ -12,10 +12,10 @@ from scipy.spatial import cKDTree
 
 from _fixtures import humans_dir, quick_run, train_set  # noqa: F401
 from ifmatch.config import apply_overrides
-from ifmatch.corrupt import make_variant
+from ifmatch.data.corrupt import make_variant
 from ifmatch.errors import InputError
 from ifmatch.infer import FitResult, Fitter, NNChamfer, yaw_grid
-from ifmatch.io import Shape, load_shape
+from ifmatch.data.io import Shape, load_shape
 from ifmatch.match import template_of
 from ifmatch.train import load_model
 

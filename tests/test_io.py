@@ -1,4 +1,4 @@
-"""Tests for ifmatch.io: round trips, vertex order, validation errors, normalisation, canonical frame."""
+"""Tests for ifmatch.data.io: round trips, vertex order, validation errors, normalisation, canonical frame."""
 
 import json
 import os
@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from ifmatch.errors import InputError
-from ifmatch.io import (
+from ifmatch.data.io import (
     Normalisation,
     Shape,
     anny_to_canonical,

@@ -11,9 +11,9 @@ import pytest
 
 from _fixtures import humans_dir, quick_run, run_ifmatch, train_set  # noqa: F401
 from ifmatch import cli
-from ifmatch.corrupt import make_variant
+from ifmatch.data.corrupt import make_variant
 from ifmatch.errors import InputError
-from ifmatch.io import Shape, load_map, load_shape, save_cloud, save_mesh
+from ifmatch.data.io import Shape, load_map, load_shape, save_cloud, save_mesh
 from ifmatch.match import Matcher, dense_template_points, map_through_templates, template_of
 
 

@@ -7,8 +7,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from ifmatch.errors import InputError
-from ifmatch.geodesics import GeodesicDistances, surface_area
-from ifmatch.metrics import (
+from ifmatch.eval.geodesics import GeodesicDistances, surface_area
+from ifmatch.eval.metrics import (
     GeodesicErrorResult,
     accuracy_curve,
     cloud_to_mesh_vertices,

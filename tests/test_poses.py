@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from ifmatch import poses
+from ifmatch.data import poses
 from ifmatch.errors import InputError
-from ifmatch.io import anny_to_canonical
+from ifmatch.data.io import anny_to_canonical
 
 TOPO = "notoes_collapse10pc"
 
 
 @pytest.fixture(scope="module")
 def model():
-    from ifmatch.humans import load_anny
+    from ifmatch.data.humans import load_anny
 
     return load_anny(TOPO)
 

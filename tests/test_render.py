@@ -10,7 +10,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import trimesh  # noqa: E402
 
-from ifmatch import plots, render  # noqa: E402
+from ifmatch.viz import plots
+from ifmatch import render  # noqa: E402
 from ifmatch.errors import InputError  # noqa: E402
 
 WHITE = 255
@@ -107,7 +108,7 @@ def test_gallery_of_variants_small_mesh(tmp_path, ellipsoid):
 
 
 def render_variants():
-    from ifmatch.corrupt import VARIANTS
+    from ifmatch.data.corrupt import VARIANTS
 
     return VARIANTS
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from ifmatch.cache import KEY_FIELD, CacheWarning, load_entry
+from ifmatch.data.cache import KEY_FIELD, CacheWarning, load_entry
 from ifmatch.errors import InputError
-from ifmatch.io import load_mesh
-from ifmatch.sampling import (
+from ifmatch.data.io import load_mesh
+from ifmatch.data.sampling import (
     FULL_SIZES,
     QUICK_SIZES,
     SAMPLE_KEYS,
@@ -25,7 +25,7 @@ from ifmatch.sampling import (
     sample_volume,
     surface_targets,
 )
-from ifmatch.sdf import signed_distance
+from ifmatch.data.sdf import signed_distance
 
 
 @pytest.fixture(scope="module")
@@ -267,7 +267,7 @@ def test_cli(tmp_path, body, sphere, capsys):
 
 
 def test_preprocess_many_reports_failures_after_finishing_others(tmp_path, body, sphere, monkeypatch):
-    import ifmatch.sampling as sampling
+    import ifmatch.data.sampling as sampling
 
     src = _write_meshes(tmp_path, body, sphere)
     real = sampling.preprocess_mesh

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from ifmatch.errors import InputError
-from ifmatch.sdf import (
+from ifmatch.data.sdf import (
     is_consistently_oriented,
     is_watertight,
     orient_outward,
@@ -214,7 +214,7 @@ def test_hollow_shell_inner_kept():
 
 
 def test_coherent_order_is_a_permutation_and_result_order_independent(sphere):
-    from ifmatch.sdf import coherent_order
+    from ifmatch.data.sdf import coherent_order
 
     v, f, _ = sphere
     rng = np.random.default_rng(7)

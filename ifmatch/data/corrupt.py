@@ -51,7 +51,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 # ----------------------------------------------------------------------------------------------------------
 # The result type and shared helpers
@@ -141,7 +141,7 @@ def _count(name: str, value: int) -> int:
 
 
 def unit_radius(vertices: np.ndarray) -> tuple[np.ndarray, float]:
-    """The paper's normalisation frame (:func:`ifmatch.io.normalise`): bounding-box centre and unit radius.
+    """The paper's normalisation frame (:func:`ifmatch.data.io.normalise`): bounding-box centre and unit radius.
 
     Parameters
     ----------
@@ -1098,7 +1098,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
         ),
         epilog="example:\n  ifmatch data variants --data data/humans --out data/variants --seed 0 \\\n"
         "      --variants clutter,outliers --set clutter.fraction=0.2 --set outliers.n_points=5000\n"
-        "Amount names are the keyword arguments of the functions in ifmatch.corrupt.",
+        "Amount names are the keyword arguments of the functions in ifmatch.data.corrupt.",
     )
     p.add_argument("--data", required=True, metavar="DIR", help="humans/benchmark folder with split.json and meshes/")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")

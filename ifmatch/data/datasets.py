@@ -51,7 +51,7 @@ from typing import Iterable, Iterator, NamedTuple, Sequence
 import numpy as np
 
 from ifmatch.errors import InputError
-from ifmatch.io import Shape, load_mesh
+from ifmatch.data.io import Shape, load_mesh
 
 __all__ = [
     "ShapeRecord",

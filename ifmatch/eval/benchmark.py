@@ -11,7 +11,7 @@ Protocol (our reading of the paper and its supplementary, "Evaluation")
   are the corrupted variant (the paper corrupts both shapes of a pair: point clouds, clutter, outliers,
   re-meshed), except for the part-to-whole variants (``missing_parts``): the source is the partial shape and
   the target the full **clean** mesh.
-* **Error** of a pair (:func:`ifmatch.metrics.evaluate_pair`): for each source point with ground truth
+* **Error** of a pair (:func:`ifmatch.eval.metrics.evaluate_pair`): for each source point with ground truth
   (gt != -1) the true target vertex is its clean vertex ``g`` (shared topology); the predicted target point is
   mapped to its clean target vertex through the target's gt array. A prediction onto a clutter/outlier target
   point (target gt == -1) is charged through that point's **nearest clean target vertex by position** (the
@@ -19,7 +19,7 @@ Protocol (our reading of the paper and its supplementary, "Evaluation")
   (``n_pred_on_clutter``). A method's own -1 ("no prediction") is left out and counted (``n_no_pred``), and
   ``coverage`` (evaluated / evaluable points) is reported beside the error so that abstaining is visible.
   The error is the geodesic distance on the clean target mesh divided by sqrt(its area) (Princeton
-  protocol); tables report x 100. One :class:`~ifmatch.geodesics.GeodesicDistances` per clean target mesh
+  protocol); tables report x 100. One :class:`~ifmatch.eval.geodesics.GeodesicDistances` per clean target mesh
   serves every pair, variant and method that uses it (pairs are run grouped by target, and a target's
   distances are released once its pairs are done).
 * **Table value** of a (variant, method): the mean over pairs of the per-pair mean error (each pair weighs
@@ -27,7 +27,7 @@ Protocol (our reading of the paper and its supplementary, "Evaluation")
 * **Seconds per pair**: wall time of the method call, averaged over the pairs. Learned matchers cache their
   per-shape fit, so the first pair a shape appears in pays for its fit and later pairs reuse it: the number
   is the *amortised* per-pair time (total time / pairs), not the time of one isolated pair.
-* **Keypoints** (supplementary, CMU-Panoptic protocol, :func:`ifmatch.metrics.keypoint_error`, K = 32): on
+* **Keypoints** (supplementary, CMU-Panoptic protocol, :func:`ifmatch.eval.metrics.keypoint_error`, K = 32): on
   variants whose index entries carry keypoints (``depth_scan``) or, when asked, on any variant whose
   bodies have keypoints in the humans folder's ``keypoints.npz``. Source keypoints the scan does not see are
   left out. Reported raw (shape units, metres for the humans) and divided by sqrt(area of the clean target
@@ -63,8 +63,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from .errors import InputError
-from .io import Shape, atomic_write_bytes, load_shape
+from ..errors import InputError
+from ..data.io import Shape, atomic_write_bytes, load_shape
 
 __all__ = [
     "PART_TO_WHOLE_VARIANTS",
@@ -373,7 +373,7 @@ def machine_info() -> dict:
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             pass
-    from . import __version__
+    from .. import __version__
 
     info = {
         "hostname": platform.node(), "platform": platform.platform(), "python": platform.python_version(),
@@ -419,7 +419,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def _jsonable(x: Any) -> Any:  # one implementation for every JSON record of the package
-    from .io import jsonable
+    from ..data.io import jsonable
 
     return jsonable(x)
 
@@ -434,7 +434,7 @@ def write_curves_figure(path: Path, variant: str, curves: dict[str, tuple[np.nda
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     try:
-        from .plots import plot_accuracy_curves
+        from ..viz.plots import plot_accuracy_curves
     except ImportError:
         plot_accuracy_curves = None
     x100 = {m: (100 * np.asarray(t), np.asarray(f)) for m, (t, f) in curves.items()}  # the tables' scale
@@ -509,7 +509,7 @@ def evaluate_benchmark(
         ``auto``: keypoint error on variants whose entries carry keypoints (depth_scan); ``all``: also on every
         other variant when the humans folder has ``keypoints.npz``; ``none``: never.
     geodesic_method : {"heat", "exact"}
-        Passed to :class:`~ifmatch.geodesics.GeodesicDistances` ("exact" is for tiny test meshes).
+        Passed to :class:`~ifmatch.eval.geodesics.GeodesicDistances` ("exact" is for tiny test meshes).
     notes : list of str
         Extra lines for table.md and results.json (e.g. a method that was skipped).
     command : list of str, optional
@@ -847,7 +847,7 @@ def build_methods(names: Sequence[str], checkpoint: str | os.PathLike | None = N
         raise InputError(f"a method is listed twice in {','.join(names)}")
     for n in names:
         if n == "ifmatch":
-            from .match import Matcher
+            from ..match import Matcher
 
             methods[n] = Matcher(Path(checkpoint) if checkpoint else None, overrides=list(infer_overrides))
         elif n == "euclidean":
@@ -863,7 +863,7 @@ def build_methods(names: Sequence[str], checkpoint: str | os.PathLike | None = N
                 notes.append("surface_only skipped: no --surface-only-checkpoint given (train one with "
                              "--set loss.sdr=0 --set loss.smooth=0 --set loss.vol=0).")
                 continue
-            from .match import Matcher
+            from ..match import Matcher
 
             methods[n] = Matcher(Path(surface_only_checkpoint), overrides=list(infer_overrides))
     if not methods:

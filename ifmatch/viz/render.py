@@ -22,7 +22,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
@@ -44,8 +44,8 @@ def as_geometry(shape_or_points: Any) -> tuple[np.ndarray, np.ndarray | None]:
     Parameters
     ----------
     shape_or_points
-        ``(N, 3)`` array (a cloud), ``(V, F)`` tuple, :class:`ifmatch.io.Shape`,
-        :class:`ifmatch.corrupt.Variant` or a ``trimesh.Trimesh`` / ``trimesh.PointCloud``.
+        ``(N, 3)`` array (a cloud), ``(V, F)`` tuple, :class:`ifmatch.data.io.Shape`,
+        :class:`ifmatch.data.corrupt.Variant` or a ``trimesh.Trimesh`` / ``trimesh.PointCloud``.
 
     Returns
     -------
@@ -189,7 +189,7 @@ def _add(pl: Any, P: np.ndarray, F: np.ndarray | None, colors: Any, point_size: 
 def _save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     import matplotlib.image as mpimg
 
-    from .io import atomic_write_bytes
+    from ..data.io import atomic_write_bytes
 
     buf = _bytes_io.BytesIO()
     mpimg.imsave(buf, image, format="png")
@@ -343,7 +343,7 @@ def render_gallery(
         ax.set_title(str(title), fontsize=10)
     fig.tight_layout()
     if path is not None:
-        from .io import atomic_write_bytes
+        from ..data.io import atomic_write_bytes
 
         buf = _bytes_io.BytesIO()
         fig.savefig(buf, format="png", dpi=dpi)
@@ -373,9 +373,9 @@ def gallery_of_variants(
     out_png : path or None
         Where to save the gallery.
     seed : int
-        Passed to :func:`ifmatch.corrupt.make_variant`.
+        Passed to :func:`ifmatch.data.corrupt.make_variant`.
     variants : list of str, optional
-        Registry names (default: all of :data:`ifmatch.corrupt.VARIANTS`).
+        Registry names (default: all of :data:`ifmatch.data.corrupt.VARIANTS`).
     amounts : dict, optional
         ``variant -> {amount: value}`` overrides (e.g. fewer points for a quick gallery).
     ncols : int
@@ -385,7 +385,7 @@ def gallery_of_variants(
     -------
     matplotlib.figure.Figure
     """
-    from . import corrupt
+    from ..data import corrupt
 
     V, F = as_geometry((vertices, faces))
     if F is None:

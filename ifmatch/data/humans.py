@@ -2,7 +2,7 @@
 
 Every body shares anny's mesh topology, so vertex index = ground-truth correspondence. Shapes come from
 anny's WHO-calibrated adult prior (``SimpleShapeDistribution``, morphological age 18-75), poses from
-:mod:`ifmatch.poses` (activity templates + 10% strongly bent bodies). Bodies are written in the canonical
+:mod:`ifmatch.data.poses` (activity templates + 10% strongly bent bodies). Bodies are written in the canonical
 frame (Y up, facing +Z, +X the subject's left, metres) with the pelvis (anny's root joint) at the origin.
 
 Train and test bodies come from independent random streams: ``SeedSequence(seed).spawn(2)`` gives one
@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ifmatch import poses
+from ifmatch.data import poses
 from ifmatch.errors import InputError
-from ifmatch.io import anny_to_canonical, atomic_write_bytes, save_mesh
+from ifmatch.data.io import anny_to_canonical, atomic_write_bytes, save_mesh
 from ifmatch.paths import setup_anny_cache
 
 __all__ = [

@@ -9,7 +9,7 @@ surface, 3/50 uniform in [-1, 1]^3, signs from 100 virtual scans, and wrote zero
 Here:
 
 * surface samples are area-weighted with uniform barycentric coordinates and carry the **true face
-  normals** (outward after :func:`ifmatch.sdf.orient_outward`), their face ids and barycentric
+  normals** (outward after :func:`ifmatch.data.sdf.orient_outward`), their face ids and barycentric
   coordinates (the template's pair gives the L_surf ground truth on every same-topology mesh,
   :func:`surface_targets`);
 * near-surface samples are new surface samples plus isotropic Gaussian offsets, half with standard
@@ -18,12 +18,12 @@ Here:
   root) in DeepSDF's own frame, which is the same as ours: centre, divide by the largest vertex norm and
   by 1.03. For a 1.75 m body (radius ~0.9 m before scaling) they are about 6 cm and 2 cm, and the
   smaller one sits well inside the paper's SDR clamp eta = 0.1;
-* signed distances come from :func:`ifmatch.sdf.signed_distance` (exact on watertight meshes, winding
+* signed distances come from :func:`ifmatch.data.sdf.signed_distance` (exact on watertight meshes, winding
   number otherwise), never from scans, and are computed on exactly the float32 points that are stored.
 
 ``preprocess_mesh`` returns the dict described in DEVELOPING.md ("Preprocessed shape"); ``preprocess_many``
 and ``ifmatch preprocess`` write one ``.npz`` per mesh through the self-validating cache of
-:mod:`ifmatch.cache`.
+:mod:`ifmatch.data.cache`.
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ from typing import Any
 import numpy as np
 
 from ifmatch import __version__
-from ifmatch.cache import cache_key, cached_npz, load_entry
+from ifmatch.data.cache import cache_key, cached_npz, load_entry
 from ifmatch.errors import CacheError, IfmatchError, InputError
 from ifmatch.mode import is_quick
-from ifmatch.sdf import METHODS, check_mesh, orient_outward, resolve_method, signed_distance
+from ifmatch.data.sdf import METHODS, check_mesh, orient_outward, resolve_method, signed_distance
 
 __all__ = [
     "NEAR_FRACTION",
@@ -182,9 +182,9 @@ def sample_volume(
     bound : float
         Uniform samples are drawn in ``[-bound, bound]^3``.
     sdf_method : {"auto", "exact", "winding"}
-        Passed to :func:`ifmatch.sdf.signed_distance`.
+        Passed to :func:`ifmatch.data.sdf.signed_distance`.
     orient : bool
-        Passed to :func:`ifmatch.sdf.signed_distance` (False if the faces are already outward).
+        Passed to :func:`ifmatch.data.sdf.signed_distance` (False if the faces are already outward).
 
     Returns
     -------
@@ -256,7 +256,7 @@ def preprocess_mesh(
         ``surface_barycentric`` (Ns, 3), ``volume_points`` (Nv, 3), ``volume_sdf`` (Nv,) float32, and
         ``sdf_method`` the route taken (``"exact"`` or ``"winding"``).
     """
-    from ifmatch.io import normalise as _normalise
+    from ifmatch.data.io import normalise as _normalise
 
     v, f = check_mesh(vertices, faces, "preprocess_mesh")
     d_surface, d_volume = default_sizes()
@@ -394,7 +394,7 @@ def preprocess_cached(vertices: np.ndarray, faces: np.ndarray, *, path: str | os
 
 
 def _load_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    from ifmatch.io import load_mesh
+    from ifmatch.data.io import load_mesh
 
     s = load_mesh(path)
     return s.vertices, s.faces
@@ -432,7 +432,7 @@ def _worker_init() -> None:
 def _worker(job: tuple[str, str, dict]) -> str:
     """Load, preprocess and save one mesh (the mesh is re-read here so that jobs stay small)."""
     path, out, params = job
-    from ifmatch.cache import atomic_save_npz
+    from ifmatch.data.cache import atomic_save_npz
 
     v, f = check_mesh(*_load_mesh(path), path)
     data = preprocess_mesh(v, f, **params)
@@ -452,7 +452,7 @@ def preprocess_many(
     """Preprocess many mesh files into ``out_dir/<stem>.npz``, in parallel, skipping valid entries.
 
     Existing outputs are checked in this process (stale key, truncated / corrupt file or missing arrays
-    give a :class:`~ifmatch.cache.CacheWarning` and a rebuild); only the misses go to the worker
+    give a :class:`~ifmatch.data.cache.CacheWarning` and a rebuild); only the misses go to the worker
     processes, each with one thread.
 
     Parameters
@@ -482,7 +482,7 @@ def preprocess_many(
     """
     from tqdm import tqdm
 
-    from ifmatch.cache import CacheWarning
+    from ifmatch.data.cache import CacheWarning
 
     paths = [Path(p) for p in paths]
     if not paths:
@@ -544,7 +544,7 @@ def preprocess_many(
 
 
 def _mesh_files(target: Path) -> list[Path]:
-    from ifmatch.io import MESH_SUFFIXES
+    from ifmatch.data.io import MESH_SUFFIXES
 
     if target.is_dir():
         files = sorted(p for p in target.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError
+from ..errors import InputError
 from .geodesics import GeodesicDistances
 
 __all__ = [

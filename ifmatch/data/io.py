@@ -419,7 +419,7 @@ def jsonable(x: Any) -> Any:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (:func:`ifmatch.cache.atomic_write`: temp file, fsync, replace)."""
+    """Write ``data`` to ``path`` atomically (:func:`ifmatch.data.cache.atomic_write`: temp file, fsync, replace)."""
     from .cache import atomic_write
 
     return atomic_write(path, lambda fh: fh.write(data))

@@ -10,7 +10,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 
 def _axes(ax: Any, figsize: tuple[float, float] = (5.0, 3.5)):
@@ -309,7 +309,7 @@ def plot_sweep(
 
 
 def show_image(image: np.ndarray, title: str | None = None, width: float = 6, path=None):
-    """Show an image array (what every ``ifmatch.render`` function returns) without axes; optionally save it.
+    """Show an image array (what every ``ifmatch.viz.render`` function returns) without axes; optionally save it.
 
     Showing renders through matplotlib keeps notebooks robust without a display (no pyvista widget, no
     jupyter backend). Returns ``(fig, ax)``.

@@ -21,8 +21,8 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError
-from .io import Shape, normalise
+from ..errors import InputError
+from ..data.io import Shape, normalise
 
 __all__ = ["euclidean_nn", "zoomout", "farthest_point_sample", "BASELINES"]
 

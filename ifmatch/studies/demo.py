@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 
 def _stand_in_checkpoint(out: Path, seed: int) -> Path:
-    from .config import apply_overrides, get_preset
-    from .humans import make_humans
-    from .train import load_training_set, train
+    from ..config import apply_overrides, get_preset
+    from ..data.humans import make_humans
+    from ..train import load_training_set, train
 
     ckpt = out / "stand_in_model" / "last.pt"
     if ckpt.exists():
@@ -40,11 +40,12 @@ def _stand_in_checkpoint(out: Path, seed: int) -> Path:
 def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy_cloud", seed: int = 1000,
              topology: str = "anny-noeyes-notongue", n_eval: int = 1000) -> dict:
     """Run the demo; returns the printed summary as a dict (also written to ``out/summary.json``)."""
-    from . import baselines, corrupt, geodesics, metrics
-    from .humans import make_humans
-    from .io import Shape, load_mesh, save_cloud, save_map
-    from .match import Matcher, default_checkpoint
-    from .render import gallery_of_variants, render_pair_colour_transfer
+    from ..eval import baselines, geodesics, metrics
+    from ..data import corrupt
+    from ..data.humans import make_humans
+    from ..data.io import Shape, load_mesh, save_cloud, save_map
+    from ..match import Matcher, default_checkpoint
+    from ..viz.render import gallery_of_variants, render_pair_colour_transfer
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +123,7 @@ def add_cli(sub) -> None:
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from .corrupt import VARIANTS
+    from ..data.corrupt import VARIANTS
 
     if args.variant not in VARIANTS:
         raise InputError(f"unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}")

@@ -18,12 +18,12 @@ is resumed from its last checkpoint).
 
 Sweeps
 ------
-:func:`level_sweep` makes one benchmark per corruption level (``ifmatch.corrupt.make_variants`` with one
-amount changed) and scores every method on it with :func:`ifmatch.evaluate.evaluate_benchmark`;
+:func:`level_sweep` makes one benchmark per corruption level (``ifmatch.data.corrupt.make_variants`` with one
+amount changed) and scores every method on it with :func:`ifmatch.eval.benchmark.evaluate_benchmark`;
 :func:`noise_sweep` (SHREC'19 scenario 3: 20% outliers plus Gaussian noise of varying sigma) and
 :func:`clutter_sweep` (FAUST clutter at 10-30%) are its two supplementary instances.
 :func:`training_size_sweep` trains ifmatch and the surface-only template baseline (the 3D-CODED stand-in of
-``ifmatch.evaluate.build_methods``) on the first N training bodies for each N, resumable per (N, method).
+``ifmatch.eval.benchmark.build_methods``) on the first N training bodies for each N, resumable per (N, method).
 
 Caveat printed beside every table: our bodies are anny synthetic humans, not SHREC'19 or FAUST, and the
 models are far smaller than the paper's, so compare **orderings**, not values (:func:`check_orderings`).
@@ -44,7 +44,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = [
     "Ablation", "ABLATIONS", "PAPER_ABLATIONS", "FIDELITY_ABLATIONS", "SURFACE_ONLY_OVERRIDES",
@@ -95,7 +95,7 @@ class Ablation:
 
 
 def _upstream_loss_overrides() -> tuple[str, ...]:
-    from .config import LOSS_WEIGHTS
+    from ..config import LOSS_WEIGHTS
 
     out = []
     for k, v in LOSS_WEIGHTS["upstream"].items():
@@ -167,7 +167,7 @@ def ablation_config(name: str, preset: str = "quick", extra_train_overrides: Seq
     The extra overrides come first so an ablation's own switch always wins (e.g. a budget
     ``train.max_steps=40`` never undoes ``loss.sdr=0``).
     """
-    from .config import apply_overrides, get_preset
+    from ..config import apply_overrides, get_preset
 
     a = _get(name)
     return apply_overrides(get_preset(preset), [*extra_train_overrides, *a.train_overrides])
@@ -178,7 +178,7 @@ def train_key(name: str, preset: str = "quick", extra_train_overrides: Sequence[
 
     Ablations that differ only at test time get the same key (they share the training).
     """
-    from .config import config_hash
+    from ..config import config_hash
 
     a = _get(name)
     first = next(k for k, b in ABLATIONS.items() if sorted(b.train_overrides) == sorted(a.train_overrides))
@@ -216,8 +216,8 @@ def train_or_reuse(cfg, data_loader: Callable[[], Any], run_dir: str | os.PathLi
     -------
     dict: ``checkpoint`` (Path), ``reused`` (bool), ``summary`` (train's summary or the stored one)
     """
-    from .config import config_hash
-    from .train import train
+    from ..config import config_hash
+    from ..train import train
 
     run_dir = Path(run_dir)
     ckpt = run_dir / "last.pt"
@@ -231,7 +231,7 @@ def train_or_reuse(cfg, data_loader: Callable[[], Any], run_dir: str | os.PathLi
         if info.get("config_hash") == h:
             return {"checkpoint": ckpt, "reused": True, "summary": info.get("summary", {})}
     summary = train(cfg, data_loader(), run_dir, resume=ckpt.is_file(), progress=progress, device=device)
-    from .io import atomic_write_bytes
+    from ..data.io import atomic_write_bytes
 
     keep = {k: v for k, v in summary.items() if k in ("steps", "seconds", "stopped", "last")}
     atomic_write_bytes(done, json.dumps({"config_hash": h, "summary": keep}, indent=1).encode())
@@ -245,13 +245,13 @@ class _DataCache:
         self.data_dir, self.progress, self.sets = Path(data_dir), progress, {}
 
     def loader(self, cfg, limit: int | None = None) -> Callable[[], Any]:
-        from .config import config_hash
+        from ..config import config_hash
 
         key = (config_hash(cfg, ("data",)), cfg.train.seed, limit)
 
         def load():
             if key not in self.sets:
-                from .train import load_training_set
+                from ..train import load_training_set
 
                 self.sets[key] = load_training_set(self.data_dir, cfg, limit=limit, progress=self.progress)
             return self.sets[key]
@@ -272,7 +272,7 @@ def _fmt(x: Any, digits: int = 2) -> str:
 
 def _write_table(out_dir: Path, stem: str, header: list[str], rows: list[list[Any]], title: str,
                  notes: Sequence[str]) -> dict[str, Path]:
-    from .io import atomic_write_bytes
+    from ..data.io import atomic_write_bytes
 
     buf = _io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -315,7 +315,7 @@ def run_ablations(
     extra_train_overrides : applied to every training before the ablation's own (budgets: ``train.max_steps=40``)
     progress : tqdm bars
     variants : benchmark variants to evaluate on
-    pairs : as :func:`ifmatch.evaluate.make_pairs`
+    pairs : as :func:`ifmatch.eval.benchmark.make_pairs`
     extra_infer_overrides : applied to every matcher before the ablation's own (e.g. a smaller fit budget)
 
     Returns
@@ -324,8 +324,8 @@ def run_ablations(
     ``err_<variant>`` (mean geodesic error x 100), ``err_mean`` (mean over variants), ``paper_shrec19``,
     ``paper_faust``, ``train_seconds``, ``train_steps``, ``reused``.
     """
-    from .evaluate import evaluate_benchmark
-    from .match import Matcher
+    from ..eval.benchmark import evaluate_benchmark
+    from ..match import Matcher
 
     names = list(ABLATIONS) if names is None else list(names)
     for n in names:
@@ -378,7 +378,7 @@ def run_ablations(
         + "; ".join(", ".join(m) for m in groups.values() if len(m) > 1) + ").",
     ]
     _write_table(out, "ablations", header, rows, "Ablations: mean geodesic error x 100", notes)
-    from .io import atomic_write_bytes
+    from ..data.io import atomic_write_bytes
 
     atomic_write_bytes(out / "ablations.json", json.dumps(
         {"preset": preset, "seed": seed, "variants": list(variants), "extra_train_overrides": list(extra_train_overrides),
@@ -478,16 +478,16 @@ def render_template_per_ablation(
 
     Parameters
     ----------
-    shape : :class:`ifmatch.io.Shape` or path to a mesh / cloud
+    shape : :class:`ifmatch.data.io.Shape` or path to a mesh / cloud
 
     Returns
     -------
     fig : matplotlib Figure
     deformed : dict name -> (T, 3) deformed template vertices (input frame)
     """
-    from .io import Shape, load_shape
-    from .match import Matcher
-    from .render import coordinate_colours, render_gallery
+    from ..data.io import Shape, load_shape
+    from ..match import Matcher
+    from ..viz.render import coordinate_colours, render_gallery
 
     if not isinstance(shape, Shape):
         shape = load_shape(Path(shape))
@@ -531,8 +531,8 @@ def level_sweep(
     """Mean geodesic error x 100 of every method at every level of one corruption amount.
 
     For each level a benchmark ``out_dir/<variant>_<param>_<level>/`` is written with
-    :func:`ifmatch.corrupt.make_variants` (``variant`` with ``param=level`` and ``fixed`` amounts) from the
-    clean bodies and scored with :func:`ifmatch.evaluate.evaluate_benchmark`.
+    :func:`ifmatch.data.corrupt.make_variants` (``variant`` with ``param=level`` and ``fixed`` amounts) from the
+    clean bodies and scored with :func:`ifmatch.eval.benchmark.evaluate_benchmark`.
 
     Parameters
     ----------
@@ -547,8 +547,8 @@ def level_sweep(
     dict: ``variant``, ``param``, ``levels`` (list), ``errors`` ({method: [error x 100 per level]}),
     ``seconds`` ({method: [s/pair per level]}), ``out_dir`` (None for a temporary folder)
     """
-    from .corrupt import VARIANTS, make_variants
-    from .evaluate import evaluate_benchmark
+    from ..data.corrupt import VARIANTS, make_variants
+    from ..eval.benchmark import evaluate_benchmark
 
     if variant not in VARIANTS:
         raise InputError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
@@ -635,9 +635,9 @@ def run_sweeps(
     """
     import matplotlib.pyplot as plt
 
-    from .baselines import euclidean_nn
-    from .io import atomic_write_bytes
-    from .match import Matcher
+    from ..eval.baselines import euclidean_nn
+    from ..data.io import atomic_write_bytes
+    from ..match import Matcher
 
     data_dir, out = Path(data_dir), Path(out_dir)
     split = data_dir / "split.json"
@@ -717,9 +717,9 @@ def training_size_sweep(
     ``train_seconds`` ({method: [s per size]}), ``data_dirs`` (the training folder of each size); also written
     to ``out_dir/training_size.json`` / ``.md`` / ``.csv`` / ``.png``, rewritten after each size.
     """
-    from .config import apply_overrides, config_hash, get_preset
-    from .evaluate import evaluate_benchmark
-    from .match import Matcher
+    from ..config import apply_overrides, config_hash, get_preset
+    from ..eval.benchmark import evaluate_benchmark
+    from ..match import Matcher
 
     known = {"ifmatch": (), "surface_only": SURFACE_ONLY_OVERRIDES}
     for m in methods:
@@ -799,7 +799,7 @@ def write_training_size(result: Mapping[str, Any], out_dir: str | os.PathLike, n
     """Write ``training_size.json`` / ``.md`` / ``.csv`` / ``.png`` of a training-size result into ``out_dir``."""
     import matplotlib.pyplot as plt
 
-    from .io import atomic_write_bytes
+    from ..data.io import atomic_write_bytes
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -822,7 +822,7 @@ def write_training_size(result: Mapping[str, Any], out_dir: str | os.PathLike, n
 
 def plot_noise_sweep(noise: Mapping[str, Any]):
     """Error x 100 against the noise sigma (log axis) of :func:`noise_sweep`'s result. Returns ``(fig, ax)``."""
-    from .plots import plot_sweep
+    from ..viz.plots import plot_sweep
 
     fig, ax = plot_sweep(noise["levels"], noise["errors"], xlabel="noise sigma (unit radii)",
                          ylabel="mean geodesic error x 100", logx=True,
@@ -834,7 +834,7 @@ def plot_noise_sweep(noise: Mapping[str, Any]):
 
 def plot_clutter_sweep(clutter: Mapping[str, Any]):
     """Error x 100 against the clutter percentage of :func:`clutter_sweep`'s result. Returns ``(fig, ax)``."""
-    from .plots import plot_sweep
+    from ..viz.plots import plot_sweep
 
     return plot_sweep([100 * f for f in clutter["levels"]], clutter["errors"], xlabel="clutter (% of points)",
                       ylabel="mean geodesic error x 100", title="clutter points")
@@ -847,7 +847,7 @@ def plot_training_size(result: Mapping[str, Any]):
     """
     import matplotlib.pyplot as plt
 
-    from .plots import plot_sweep
+    from ..viz.plots import plot_sweep
 
     variants = list(result["variants"])
     fig, axes = plt.subplots(1, len(variants), figsize=(4 * len(variants), 3.2), squeeze=False)

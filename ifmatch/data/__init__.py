@@ -1,0 +1,1 @@
+"""Data: file formats, signed distance, samples and caches, synthetic humans, datasets, benchmark variants."""

@@ -1,0 +1,1 @@
+"""Evaluation: geodesic error and other metrics, geodesic distances, baselines, the benchmark runner."""

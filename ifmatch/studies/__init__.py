@@ -1,0 +1,1 @@
+"""Studies built on the method: ablations, sweeps, training-set size, benches, the demo."""
