@@ -10,8 +10,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import trimesh  # noqa: E402
 
-from ifmatch.viz import plots
-from ifmatch import render  # noqa: E402
+from ifmatch.viz import plots, render  # noqa: E402
 from ifmatch.errors import InputError  # noqa: E402
 
 WHITE = 255
