@@ -21,7 +21,7 @@ from .errors import IfmatchError
 # (group, module): group None means a top-level subcommand, "data" means `ifmatch data <name>`.
 COMMAND_MODULES: list[tuple[str | None, str]] = [
     ("data", "ifmatch.data.humans"),
-    ("data", "ifmatch.data.corrupt"),
+    ("data", "ifmatch.data.variants"),
     (None, "ifmatch.data.sampling"),
     (None, "ifmatch.train"),
     (None, "ifmatch.match"),

@@ -34,24 +34,22 @@ Variants and their defaults (main text §4, supplementary §5)
                     (self-occlusion), depth noise growing with depth squared, depth quantisation (cloud).
 =================== ==========================================================================================
 
-``make_variants`` writes them for the test split of a humans folder; ``ifmatch data variants`` is its CLI.
+``depth_scan`` lives in :mod:`ifmatch.data.depth_scan`; the registry :data:`~ifmatch.data.variants.VARIANTS`,
+``make_variant(s)`` (which write them for the test split of a humans folder) and ``ifmatch data variants`` live in
+:mod:`ifmatch.data.variants`.
 """
 
 from __future__ import annotations
 
-import argparse
-import io as _bytes_io
-import json
-import os
-import re
-import zlib
+import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from ..errors import InputError
+from .io import check_mesh, normalise
+from .rng import as_generator
 
 # ----------------------------------------------------------------------------------------------------------
 # The result type and shared helpers
@@ -94,32 +92,6 @@ class Variant:
         return self.faces is None
 
 
-def _check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
-    V = np.asarray(vertices, dtype=np.float64)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) < 3:
-        raise InputError(f"vertices must be (V, 3) with V >= 3, got shape {V.shape}")
-    if not np.all(np.isfinite(V)):
-        raise InputError("vertices contain non-finite values")
-    if faces is None:
-        raise InputError("this variant needs a triangle mesh (faces is None)")
-    F = np.asarray(faces)
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or not np.issubdtype(F.dtype, np.integer):
-        raise InputError(f"faces must be a non-empty (F, 3) integer array, got shape {F.shape}")
-    F = F.astype(np.int64)
-    if F.min() < 0 or F.max() >= len(V):
-        raise InputError(f"face indices out of range [0, {len(V)})")
-    return V, F
-
-
-def _as_rng(rng: np.random.Generator | int) -> np.random.Generator:
-    """A Generator as is, an int as the seed of a new one; anything else (None included) is an error."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
-        return np.random.default_rng(int(rng))
-    raise InputError(f"rng must be a numpy Generator or an int seed, got {type(rng).__name__}")
-
-
 def _positive(name: str, value: float, allow_zero: bool = False) -> float:
     v = float(value)
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
@@ -154,8 +126,6 @@ def unit_radius(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     radius : float
         ``1.03 * max |v - centre|`` (the normalisation scale); every variant amount is measured in it.
     """
-    from .io import normalise
-
     _, t = normalise(np.asarray(vertices, dtype=np.float64))
     return t.centre, t.scale
 
@@ -210,7 +180,7 @@ def sample_surface(
     points : (n, 3) float64
     face_ids : (n,) int64
     """
-    rng = _as_rng(rng)
+    rng = as_generator(rng)
     p = _face_areas(vertices, faces)
     if face_weights is not None:
         p = p * face_weights
@@ -303,13 +273,11 @@ def remeshed(
         Mesh, vertices in random order; ``gt`` = nearest corner of the clean triangle each output vertex
         projects to.
     """
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
+    V, F = check_mesh(vertices, faces, "remeshed")
+    rng = as_generator(rng)
     target_vertices = _count("target_vertices", target_vertices)
     jitter = _positive("jitter", jitter, allow_zero=True)
     if method == "isotropic":
-        import warnings
-
         with warnings.catch_warnings():  # gpytoolbox imports deprecated scipy/numpy names
             warnings.simplefilter("ignore", DeprecationWarning)
             import gpytoolbox
@@ -376,8 +344,8 @@ def density(
     Variant
         Point cloud; ``gt`` = nearest corner of the sampled triangle.
     """
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
+    V, F = check_mesh(vertices, faces, "density")
+    rng = as_generator(rng)
     n_points = _count("n_points", n_points)
     ratio = float(ratio)
     if not np.isfinite(ratio) or ratio < 1.0:
@@ -432,8 +400,8 @@ def noisy_cloud(
     Variant
         Point cloud; ``gt`` = nearest corner of the triangle each point was sampled on (before noise).
     """
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
+    V, F = check_mesh(vertices, faces, "noisy_cloud")
+    rng = as_generator(rng)
     n_points = _count("n_points", n_points)
     sigma = _positive("sigma", sigma, allow_zero=True)
     _, r = unit_radius(V)
@@ -487,8 +455,8 @@ def clutter(
     Variant
         Point cloud, clutter at random positions in the array; ``gt = -1`` exactly on the clutter points.
     """
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
+    V, F = check_mesh(vertices, faces, "clutter")
+    rng = as_generator(rng)
     fraction = _fraction("fraction", fraction)
     n_points = _count("n_points", n_points)
     sigma = _positive("sigma", sigma, allow_zero=True)
@@ -552,8 +520,8 @@ def outliers(
     Variant
         Point cloud; ``gt = -1`` exactly on the outliers.
     """
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
+    V, F = check_mesh(vertices, faces, "outliers")
+    rng = as_generator(rng)
     n_points = _count("n_points", n_points)
     fraction = _fraction("fraction", fraction)
     outlier_sigma = _positive("outlier_sigma", outlier_sigma)
@@ -633,8 +601,8 @@ def missing_parts(
         Mesh of the kept faces (unreferenced vertices dropped, shuffled); ``gt`` = original index of each vertex;
         ``params["removed_area_fraction"]`` the area actually removed.
     """
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
+    V, F = check_mesh(vertices, faces, "missing_parts")
+    rng = as_generator(rng)
     fraction = _fraction("fraction", fraction)
     n_regions = _count("n_regions", n_regions)
     farea = _face_areas(V, F)
@@ -684,429 +652,20 @@ def missing_parts(
     return Variant(V[kept].copy(), remap[keep_faces], kept.astype(np.int64), "missing_parts", params)
 
 
-def camera_frame(
-    vertices: np.ndarray, *, distance: float = 3.0, azimuth_deg: float = 0.0, elevation_deg: float = 0.0
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A camera looking at the shape's bounding-box centre, Y up; azimuth 0 = in front (+Z, canonical frame).
-
-    Parameters
-    ----------
-    vertices : (V, 3) float
-    distance : float
-        Camera-to-centre distance in unit radii.
-    azimuth_deg, elevation_deg : float
-        Rotation of the viewpoint about +Y (towards +X) and above the horizontal plane.
-
-    Returns
-    -------
-    eye, forward, right, up : (3,) float64 each
-        Camera centre and its orthonormal frame (``forward`` points at the shape).
-    """
-    centre, r = unit_radius(vertices)
-    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
-    towards_cam = np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])
-    eye = centre + _positive("distance", distance) * r * towards_cam
-    forward = -towards_cam
-    right = np.cross(forward, [0.0, 1.0, 0.0])
-    if np.linalg.norm(right) < 1e-8:
-        raise InputError("elevation of +-90 degrees leaves the camera's up direction undefined")
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    return eye, forward, right, up
-
-
-def depth_scan(
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    rng: np.random.Generator,
-    *,
-    distance: float = 3.0,
-    azimuth_deg: float = 0.0,
-    elevation_deg: float = 0.0,
-    image_size: Sequence[int] = (320, 240),
-    fov_y_deg: float = 43.0,
-    noise_base: float = 0.001,
-    noise_quadratic: float = 0.001,
-    quantisation: float = 0.0015,
-    max_incidence_deg: float = 85.0,
-    keypoints: np.ndarray | None = None,
-    keypoint_tolerance: float = 0.1,
-) -> Variant:
-    """A single-view virtual depth scan with a pinhole camera (Kinect-like).
-
-    One ray per pixel; only the first hit along each ray is kept (embree through trimesh), so the far side
-    and anything behind a nearer part is missing (self-occlusion). Depth ``z`` (along the optical axis, in
-    unit radii) gets noise ``N(0, noise_base + noise_quadratic * z**2)`` and is quantised in disparity
-    ``1/z`` with step ``quantisation`` (a depth step of about ``quantisation * z**2``), then the point is
-    put back on its pixel's ray.
-
-    Parameters
-    ----------
-    vertices : (V, 3) float
-    faces : (F, 3) int
-    rng : numpy Generator or int seed
-    distance, azimuth_deg, elevation_deg : float
-        The viewpoint, see :func:`camera_frame` (distance in unit radii).
-    image_size : (width, height) int
-        Sensor resolution (one ray per pixel).
-    fov_y_deg : float
-        Vertical field of view (Kinect v1: 43 degrees).
-    noise_base, noise_quadratic : float
-        Depth noise std ``noise_base + noise_quadratic * z**2``, unit radii (0 and 0: no noise).
-    quantisation : float
-        Disparity step, in inverse unit radii: the depth step at ``z = 1`` unit radius, growing as ``z**2``
-        (0: none).
-    max_incidence_deg : float
-        Drop grazing hits whose ray meets the surface further than this from the normal.
-    keypoints : (K, 3) float, optional
-        Passed through unchanged; ``keypoints_visible`` says which the camera sees: inside the image and
-        at most ``keypoint_tolerance`` (unit radii) behind the first surface hit along their pixel ray
-        (joints lie a little under the skin).
-    keypoint_tolerance : float
-
-    Returns
-    -------
-    Variant
-        Point cloud; ``gt`` = nearest corner of the hit triangle; ``params["pixels"]`` holds no image, only
-        the sizes, and ``params["eye"]`` the camera centre.
-    """
-    import trimesh
-
-    V, F = _check_mesh(vertices, faces)
-    rng = _as_rng(rng)
-    W, H = (_count("image_size", s) for s in image_size)
-    fov = float(fov_y_deg)
-    if not 0 < fov < 180:
-        raise InputError(f"fov_y_deg must lie in (0, 180), got {fov_y_deg!r}")
-    for n_, v_ in (("noise_base", noise_base), ("noise_quadratic", noise_quadratic), ("quantisation", quantisation)):
-        _positive(n_, v_, allow_zero=True)
-    _, r = unit_radius(V)
-    eye, fwd, right, up = camera_frame(V, distance=distance, azimuth_deg=azimuth_deg, elevation_deg=elevation_deg)
-    tan = np.tan(np.radians(fov) / 2.0)
-    xs = (2.0 * (np.arange(W) + 0.5) / W - 1.0) * tan * W / H
-    ys = (1.0 - 2.0 * (np.arange(H) + 0.5) / H) * tan
-    gx, gy = np.meshgrid(xs, ys)
-    dirs = fwd + gx.reshape(-1, 1) * right + gy.reshape(-1, 1) * up
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-
-    mesh = trimesh.Trimesh(V, F, process=False)
-    loc, ray_idx, tri = mesh.ray.intersects_location(
-        np.broadcast_to(eye, dirs.shape), dirs, multiple_hits=False
-    )
-    if len(loc) == 0:
-        raise InputError("the depth scan saw nothing: the shape is outside the camera's view")
-    ray_dirs = dirs[ray_idx]
-    normals = mesh.face_normals[tri]
-    cos_inc = np.abs(np.einsum("ij,ij->i", normals, ray_dirs))
-    ok = cos_inc >= np.cos(np.radians(max_incidence_deg))
-    loc, ray_idx, tri, ray_dirs = loc[ok], ray_idx[ok], tri[ok], ray_dirs[ok]
-    if len(loc) == 0:
-        raise InputError("the depth scan kept no hit (all grazing); raise max_incidence_deg")
-    gt = nearest_corner(V, F, tri.astype(np.int64), loc)
-
-    cos_axis = ray_dirs @ fwd  # depth along the optical axis = ray length * cos
-    z = ((loc - eye) @ fwd) / r
-    z = z + rng.normal(size=len(z)) * (noise_base + noise_quadratic * z**2)
-    if quantisation > 0:
-        # Disparity (inverse depth) is what a structured-light / stereo sensor quantises uniformly; the depth
-        # step is then quantisation * z**2.
-        z = 1.0 / (np.round((1.0 / z) / quantisation) * quantisation)
-    pts = eye + ray_dirs * (z * r / cos_axis)[:, None]
-
-    kp = kv = None
-    if keypoints is not None:
-        kp = np.asarray(keypoints, dtype=np.float64)
-        if kp.ndim != 2 or kp.shape[1] != 3:
-            raise InputError(f"keypoints must be (K, 3), got shape {kp.shape}")
-        rel = kp - eye
-        depth = rel @ fwd
-        with np.errstate(divide="ignore", invalid="ignore"):
-            px, py = (rel @ right) / depth, (rel @ up) / depth
-        inside = (depth > 0) & (np.abs(px) <= tan * W / H) & (np.abs(py) <= tan)
-        kv = np.zeros(len(kp), dtype=bool)
-        if inside.any():
-            kd = rel[inside] / np.linalg.norm(rel[inside], axis=1, keepdims=True)
-            hloc, hidx, _ = mesh.ray.intersects_location(
-                np.broadcast_to(eye, kd.shape), kd, multiple_hits=False
-            )
-            first = np.full(len(kd), np.inf)
-            first[hidx] = np.linalg.norm(hloc - eye, axis=1)
-            kv[np.flatnonzero(inside)] = np.linalg.norm(rel[inside], axis=1) <= first + keypoint_tolerance * r
-    params = {
-        "distance": float(distance), "azimuth_deg": float(azimuth_deg), "elevation_deg": float(elevation_deg),
-        "image_size": [W, H], "fov_y_deg": fov, "noise_base": float(noise_base),
-        "noise_quadratic": float(noise_quadratic), "quantisation": float(quantisation),
-        "max_incidence_deg": float(max_incidence_deg), "keypoint_tolerance": float(keypoint_tolerance),
-        "eye": eye.tolist(),
-    }
-    return Variant(pts, None, gt, "depth_scan", params, keypoints=kp, keypoints_visible=kv)
-
-
-VARIANTS: dict[str, Callable[..., Variant]] = {
-    "remeshed": remeshed,
-    "density": density,
-    "noisy_cloud": noisy_cloud,
-    "dense_noisy_cloud": dense_noisy_cloud,
-    "clutter": clutter,
-    "clutter_20": clutter_20,
-    "outliers": outliers,
-    "outliers_noise": outliers_noise,
-    "missing_parts": missing_parts,
-    "depth_scan": depth_scan,
+# ----------------------------------------------------------------------------------------------------------
+# Names that moved when this module was split (kept importable from here for callers written before)
+# ----------------------------------------------------------------------------------------------------------
+_MOVED = {
+    "camera_frame": "depth_scan", "depth_scan": "depth_scan",
+    "VARIANTS": "variants", "variant_rng": "variants", "make_variant": "variants", "make_variants": "variants",
+    "parse_overrides": "variants",
 }
 
 
-def variant_rng(seed: int, variant: str, shape: str = "") -> np.random.Generator:
-    """The generator of one (variant, shape): independent of which other variants or shapes are made."""
-    return np.random.default_rng([int(seed), zlib.crc32(variant.encode()), zlib.crc32(shape.encode())])
+def __getattr__(name: str) -> Any:
+    """``corrupt.make_variants`` and the other moved names, looked up in their new module on first use."""
+    if name in _MOVED:
+        import importlib
 
-
-def make_variant(
-    name: str, vertices: np.ndarray, faces: np.ndarray, seed: int, shape: str = "", **params: Any
-) -> Variant:
-    """Make one variant by registry name, seeded by ``(seed, name, shape)``.
-
-    Parameters
-    ----------
-    name : str
-        A key of :data:`VARIANTS`.
-    vertices : (V, 3) float
-    faces : (F, 3) int
-    seed : int
-    shape : str
-        The shape's name (part of the seed so each shape gets its own draw).
-    **params
-        Amounts overriding the variant's defaults; an unknown name is an :class:`InputError`.
-
-    Returns
-    -------
-    Variant
-    """
-    if name not in VARIANTS:
-        raise InputError(f"unknown variant {name!r}; known: {', '.join(VARIANTS)}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise InputError(f"seed must be an integer, got {seed!r}")
-    try:
-        return VARIANTS[name](vertices, faces, variant_rng(seed, name, shape), **params)
-    except TypeError as exc:
-        if "unexpected keyword" in str(exc):
-            raise InputError(f"variant {name!r}: {exc}") from None
-        raise
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Writing a benchmark
-# ----------------------------------------------------------------------------------------------------------
-
-
-def _save_npy(path: Path, array: np.ndarray) -> None:
-    from .io import atomic_write_bytes
-
-    buf = _bytes_io.BytesIO()
-    np.save(buf, array, allow_pickle=False)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _save_geometry(path: Path, points: np.ndarray, faces: np.ndarray | None) -> None:
-    from . import io as ifio
-
-    if faces is None:
-        ifio.save_cloud(path, points)
-    else:
-        ifio.save_mesh(path, points, faces)
-
-
-def _load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    from . import io as ifio
-
-    s = ifio.load_shape(path)
-    if s.faces is None:
-        raise InputError(f"{path}: variants need a triangle mesh, this file holds a point cloud")
-    return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
-
-
-def _resolve_inputs(source: str | os.PathLike | Iterable, split: str) -> tuple[list[tuple[str, Path]], dict]:
-    """(name, path) of each clean mesh, and the keypoints found beside them (name -> (K, 3))."""
-    keypoints: dict[str, np.ndarray] = {}
-    if isinstance(source, (str, os.PathLike)):
-        root = Path(source)
-        if not root.is_dir():
-            raise InputError(f"{root}: not a folder (pass a humans/benchmark folder or a list of meshes)")
-        split_file = root / "split.json"
-        if split_file.exists():
-            try:
-                names = json.loads(split_file.read_text())[split]
-            except (KeyError, json.JSONDecodeError) as exc:
-                raise InputError(f"{split_file}: no readable {split!r} list ({exc})") from None
-            items = [(n, root / "meshes" / f"{n}.ply") for n in names]
-        else:
-            folder = root / "meshes" if (root / "meshes").is_dir() else root
-            items = [(p.stem, p) for p in sorted(folder.iterdir()) if p.suffix.lower() in (".ply", ".obj", ".off")]
-        kp_file = root / "keypoints.npz"
-        if kp_file.exists():
-            with np.load(kp_file) as z:
-                keypoints = {k: np.asarray(z[k], dtype=np.float64) for k in z.files}
-    else:
-        items = [(Path(p).stem, Path(p)) for p in source]
-    if not items:
-        raise InputError(f"no meshes found in {source}")
-    for n, p in items:
-        if not p.exists():
-            raise InputError(f"{p}: mesh listed for {n!r} does not exist")
-    if len({n for n, _ in items}) != len(items):
-        raise InputError("two input meshes share a name; variants are written by name")
-    return items, keypoints
-
-
-def _jsonable(x: Any) -> Any:  # one implementation for every JSON record of the package
-    from .io import jsonable
-
-    return jsonable(x)
-
-
-def make_variants(
-    source: str | os.PathLike | Iterable[str | os.PathLike],
-    out_dir: str | os.PathLike,
-    seed: int,
-    variants: Sequence[str] | None = None,
-    split: str = "test",
-    **overrides: dict[str, Any],
-) -> list[dict]:
-    """Write every requested variant of every clean test mesh, with ground truth and an index.
-
-    Parameters
-    ----------
-    source : folder or list of mesh paths
-        A humans/benchmark folder (its ``split.json`` ``split`` list of ``meshes/<name>.ply``; without
-        ``split.json`` every mesh in ``meshes/`` or the folder itself), or explicit mesh files.
-        ``keypoints.npz`` beside them (name -> (K, 3)) is carried through ``depth_scan``.
-    out_dir : folder
-        Receives ``<variant>/<shape>.ply`` (mesh, or cloud without faces), ``<variant>/<shape>.gt.npy``
-        ((N,) int64, -1 = clutter/outlier), for ``depth_scan`` with keypoints ``<shape>.keypoints.npz``
-        (``keypoints`` (K, 3), ``visible`` (K,)), and ``variants.json``.
-    seed : int
-        Same seed, same files. Each (variant, shape) has its own stream (:func:`variant_rng`).
-    variants : list of str, optional
-        Registry names; all of :data:`VARIANTS` when None.
-    split : str
-        Which list of ``split.json`` to read.
-    **overrides : dict
-        ``variant_name={"amount": value}``, e.g. ``clutter={"fraction": 0.2}``.
-
-    Returns
-    -------
-    list of dict
-        The index entries (also in ``variants.json``): variant, shape, file, gt, kind, n, params, seed.
-    """
-    names = list(VARIANTS) if variants is None else list(variants)
-    for n in list(names) + list(overrides):
-        if n not in VARIANTS:
-            raise InputError(f"unknown variant {n!r}; known: {', '.join(VARIANTS)}")
-    from .io import atomic_write_bytes
-
-    items, keypoints = _resolve_inputs(source, split)
-    out = Path(out_dir)
-    entries = []
-    for shape, path in items:
-        V, F = _load_mesh(path)
-        for vname in names:
-            params = dict(overrides.get(vname, {}))
-            if vname == "depth_scan" and shape in keypoints and "keypoints" not in params:
-                params["keypoints"] = keypoints[shape]
-            var = make_variant(vname, V, F, seed, shape=shape, **params)
-            rel = Path(vname) / f"{shape}.ply"
-            _save_geometry(out / rel, var.points, var.faces)
-            gt_rel = Path(vname) / f"{shape}.gt.npy"
-            _save_npy(out / gt_rel, var.gt.astype(np.int64))
-            entry = {
-                "variant": vname, "shape": shape, "source": str(path), "file": rel.as_posix(),
-                "gt": gt_rel.as_posix(), "kind": "cloud" if var.is_cloud else "mesh", "n": int(len(var.points)),
-                "params": _jsonable(var.params), "seed": int(seed),
-            }
-            if var.keypoints is not None:
-                kp_rel = Path(vname) / f"{shape}.keypoints.npz"
-                buf = _bytes_io.BytesIO()
-                np.savez(buf, keypoints=var.keypoints, visible=var.keypoints_visible)
-                atomic_write_bytes(out / kp_rel, buf.getvalue())
-                entry["keypoints"] = kp_rel.as_posix()
-            entries.append(entry)
-    index = {
-        "seed": int(seed), "split": split, "variants": names, "overrides": _jsonable(overrides), "entries": entries,
-    }
-    atomic_write_bytes(out / "variants.json", json.dumps(index, indent=1).encode())
-    return entries
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Command line
-# ----------------------------------------------------------------------------------------------------------
-
-
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text  # a bare word such as ball / isotropic
-
-
-def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """Parse ``variant.amount=value`` strings (values as JSON, else strings) into ``make_variants`` overrides.
-
-    Examples
-    --------
-    >>> parse_overrides(["clutter.fraction=0.2", "depth_scan.image_size=[160,120]"])
-    {'clutter': {'fraction': 0.2}, 'depth_scan': {'image_size': [160, 120]}}
-    """
-    out: dict[str, dict[str, Any]] = {}
-    for item in items:
-        key, eq, value = item.partition("=")
-        vname, dot, amount = key.strip().partition(".")
-        if not eq or not dot or not vname or not amount:
-            raise InputError(f"--set expects VARIANT.AMOUNT=VALUE, got {item!r}")
-        if vname not in VARIANTS:
-            raise InputError(f"--set {item!r}: unknown variant {vname!r}; known: {', '.join(VARIANTS)}")
-        out.setdefault(vname, {})[amount.strip()] = _parse_value(value.strip())
-    return out
-
-
-def _cli(args: argparse.Namespace) -> int:
-    names = None if not args.variants else [s.strip() for s in args.variants.split(",") if s.strip()]
-    overrides = parse_overrides(args.set or [])
-    entries = make_variants(args.data, args.out, args.seed, variants=names, split=args.split, **overrides)
-    print(f"wrote {len(entries)} variant files to {args.out} (index: {Path(args.out) / 'variants.json'})")
-    return 0
-
-
-def add_cli(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``ifmatch data variants``."""
-    def _summary(fn: Callable) -> str:
-        first = (fn.__doc__ or "").strip().splitlines()[0]
-        return re.sub(r":func:`(\w+)`", r"\1", first).replace("``", "")
-
-    lines = "\n".join(f"  {name:<18} {_summary(fn)}" for name, fn in VARIANTS.items())
-    p = subparsers.add_parser(
-        "variants",
-        help="write the paper's corrupted benchmark variants of clean test meshes, with ground truth",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=(
-            "For each clean test mesh (the 'test' list of DIR/split.json, meshes in DIR/meshes/) write\n"
-            "  OUT/<variant>/<shape>.ply      mesh, or point cloud (no faces)\n"
-            "  OUT/<variant>/<shape>.gt.npy   index of the clean vertex each point came from, -1 = clutter/outlier\n"
-            "  OUT/variants.json              index: variant, shape, files, params, seed\n"
-            "Lengths are in unit radii (the paper's unit-sphere normalisation: 1.03 x the largest vertex\n"
-            "distance from the bounding-box centre). Variants (defaults = the paper's amounts):\n" + lines
-        ),
-        epilog="example:\n  ifmatch data variants --data data/humans --out data/variants --seed 0 \\\n"
-        "      --variants clutter,outliers --set clutter.fraction=0.2 --set outliers.n_points=5000\n"
-        "Amount names are the keyword arguments of the functions in ifmatch.data.corrupt.",
-    )
-    p.add_argument("--data", required=True, metavar="DIR", help="humans/benchmark folder with split.json and meshes/")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same files; default 0)")
-    p.add_argument("--variants", default="", metavar="A,B", help="comma-separated subset (default: all)")
-    p.add_argument("--split", default="test", help="which split.json list to corrupt (default: test)")
-    p.add_argument(
-        "--set", action="append", metavar="VARIANT.AMOUNT=VALUE",
-        help="override an amount, e.g. clutter.fraction=0.2 or missing_parts.method=ball (repeatable)",
-    )
-    p.set_defaults(func=_cli)
+        return getattr(importlib.import_module(f"{__package__}.{_MOVED[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
