@@ -33,23 +33,25 @@ the ~105M parameters the public code has (tested in ``tests/test_model.py``).
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import hashlib
 import json
 import math
 import os
-import tempfile
+import types
 import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Optional, Union
 
+from .data.cache import atomic_write
 from .errors import InputError
 
 __all__ = [
     "DataConfig", "ModelConfig", "LossConfig", "TrainConfig", "InferConfig", "Config",
     "LOSS_WEIGHTS", "loss_preset", "PRESETS", "get_preset", "default_preset_name",
-    "apply_overrides", "to_dict", "from_dict", "config_hash", "save_config", "load_config",
+    "apply_overrides", "parse_value", "to_dict", "from_dict", "config_hash", "save_config", "load_config",
 ]
 
 
@@ -413,8 +415,8 @@ def _field_types(cls: type) -> dict[str, Any]:
 
 
 def _split_optional(tp: Any) -> tuple[Any, bool]:
-    """(base type, is_optional) of ``T`` or ``Optional[T]``."""
-    if typing.get_origin(tp) is Union:
+    """(base type, is_optional) of ``T``, ``Optional[T]`` or ``T | None``."""
+    if typing.get_origin(tp) in (Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if len(args) != 1:
             raise TypeError(f"unsupported field type {tp!r}")
@@ -452,6 +454,37 @@ def _parse_string(key: str, text: str, tp: Any) -> Any:
     names = {bool: "a bool (true/false/1/0)", int: "an int", float: "a finite float", str: "a string"}
     extra = " or none" if optional else ""
     raise InputError(f"{key} must be {names[base]}{extra}, got {text!r}")
+
+
+def parse_value(key: str, text: str, tp: Any) -> Any:
+    """Parse the text of a ``KEY=VALUE`` setting by a type: the one strict parser of every ``--set``.
+
+    Parameters
+    ----------
+    key : str
+        Named in messages.
+    text : str
+        The value as typed.
+    tp : type
+        ``bool``, ``int``, ``float``, ``str``, optional (``T | None``: ``none``/``null``), or a sequence of one
+        of these (``Sequence[int]``, ``tuple[float, ...]``, ``list[int]``), written ``[a,b]`` or ``a,b``.
+
+    Raises
+    ------
+    InputError
+        One line naming ``key`` when the text does not fit the type (e.g. ``abc`` for a float).
+    """
+    base, optional = _split_optional(tp)
+    if typing.get_origin(base) not in (list, tuple, collections.abc.Sequence):
+        return _parse_string(key, text, tp)
+    s = text.strip()
+    if optional and s.lower() in ("none", "null"):
+        return None
+    items = s.removeprefix("[").removesuffix("]").split(",") if s else []
+    if not items or any(not t.strip() for t in items):
+        raise InputError(f"{key} must be a list such as [1,2], got {text!r}")
+    elem = typing.get_args(base)[0] if typing.get_args(base) else str
+    return [_parse_string(key, t, elem) for t in items]
 
 
 def _check_value(key: str, value: Any, tp: Any) -> Any:
@@ -569,21 +602,9 @@ def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:
 
 
 def save_config(path: str | os.PathLike, cfg: Config) -> Path:
-    """Write the config as JSON (atomically: a temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write the config as JSON, atomically (:func:`ifmatch.data.cache.atomic_write`)."""
     text = json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a config beside a checkpoint is for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def load_config(path: str | os.PathLike) -> Config:

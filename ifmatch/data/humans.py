@@ -28,6 +28,7 @@ import torch
 from ifmatch.data import poses
 from ifmatch.errors import InputError
 from ifmatch.data.io import anny_to_canonical, atomic_write_bytes, save_mesh
+from ifmatch.data.rng import as_generator
 from ifmatch.paths import setup_anny_cache
 
 __all__ = [
@@ -282,7 +283,7 @@ def sample_phenotypes(model: Any, n: int, rng: np.random.Generator | int) -> tup
     phenotypes : (n, 6) float64, columns in ``model.phenotype_labels`` order, values in [0, 1]
     morphological_age : (n,) float64 years
     """
-    rng = poses.as_generator(rng)
+    rng = as_generator(rng)
     dist = _shape_distribution(model)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(rng.integers(0, 2**63 - 1)))

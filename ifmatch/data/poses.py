@@ -49,6 +49,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
+from ifmatch.data.rng import as_generator
 from ifmatch.errors import InputError
 
 __all__ = [
@@ -58,7 +59,6 @@ __all__ = [
     "TEMPLATES",
     "DEFAULT_TEMPLATES",
     "PoseRig",
-    "as_generator",
     "sample_angles",
     "sample_poses",
     "pose_tensor",
@@ -234,15 +234,6 @@ SIDED_BONES = {
 }
 
 _S = np.diag([-1.0, 1.0, 1.0])  # the left/right mirror of the anny frame
-
-
-def as_generator(rng: np.random.Generator | int | None) -> np.random.Generator:
-    """A ``numpy.random.Generator`` from a generator or an integer seed (``None`` is refused: be explicit)."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
-        return np.random.default_rng(int(rng))
-    raise InputError(f"expected a numpy.random.Generator or an integer seed, got {type(rng).__name__}")
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ifmatch.data.io import check_mesh
 from ifmatch.errors import InputError
 
 __all__ = [
     "METHODS",
-    "check_mesh",
     "is_watertight",
     "is_consistently_oriented",
     "signed_volume",
@@ -39,46 +39,6 @@ __all__ = [
 ]
 
 METHODS = ("auto", "exact", "winding")
-
-
-def check_mesh(vertices: np.ndarray, faces: np.ndarray, where: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
-    """Validate a triangle mesh and return contiguous copies in the dtypes libigl wants.
-
-    Parameters
-    ----------
-    vertices : (V, 3) array-like of finite floats
-    faces : (F, 3) array-like of ints in ``[0, V)``, F >= 1
-    where : str
-        Prefix of error messages.
-
-    Returns
-    -------
-    vertices : (V, 3) C-contiguous float64 array
-    faces : (F, 3) C-contiguous int64 array
-
-    Raises
-    ------
-    InputError
-        Wrong shapes, non-finite coordinates, non-integer or out-of-range indices, no faces.
-    """
-    v = np.asarray(vertices)
-    f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise InputError(f"{where}: vertices must have shape (V, 3) with V >= 1, got {v.shape}")
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise InputError(f"{where}: faces must have shape (F, 3) with F >= 1, got {f.shape}")
-    if not np.issubdtype(v.dtype, np.number):
-        raise InputError(f"{where}: vertices are not numeric (dtype {v.dtype})")
-    v = np.ascontiguousarray(v, dtype=np.float64)
-    if not np.isfinite(v).all():
-        raise InputError(f"{where}: vertices contain NaN or infinite coordinates")
-    if not np.issubdtype(f.dtype, np.integer):
-        if not np.issubdtype(f.dtype, np.number) or not np.all(np.isfinite(f)) or np.any(np.mod(f, 1) != 0):
-            raise InputError(f"{where}: face indices are not integers")
-    f = np.ascontiguousarray(f, dtype=np.int64)
-    if f.min() < 0 or f.max() >= len(v):
-        raise InputError(f"{where}: face indices {f.min()}..{f.max()} outside the {len(v)} vertices")
-    return v, f
 
 
 def _directed_edges(faces: np.ndarray) -> np.ndarray:

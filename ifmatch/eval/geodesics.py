@@ -25,6 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ..data.io import check_mesh
 from ..errors import InputError
 
 __all__ = [
@@ -33,20 +34,6 @@ __all__ = [
     "surface_area",
     "vertex_components",
 ]
-
-
-def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
-        raise InputError(f"vertices must be a non-empty (V, 3) array, got shape {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise InputError(f"faces must be a non-empty (F, 3) array of triangles, got shape {F.shape}")
-    if not np.isfinite(V).all():
-        raise InputError("vertices contain NaN or infinite coordinates")
-    if F.min() < 0 or F.max() >= len(V):
-        raise InputError(f"face indices must lie in [0, {len(V)}), got [{F.min()}, {F.max()}]")
-    return V, F
 
 
 def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -62,7 +49,7 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
     float
         Sum of the triangle areas, in squared units of ``vertices``.
     """
-    V, F = _check_mesh(vertices, faces)
+    V, F = check_mesh(vertices, faces, "geodesics")
     e1 = V[F[:, 1]] - V[F[:, 0]]
     e2 = V[F[:, 2]] - V[F[:, 0]]
     return float(0.5 * np.linalg.norm(np.cross(e1, e2), axis=1).sum())
@@ -105,7 +92,7 @@ def exact_geodesic(vertices: np.ndarray, faces: np.ndarray, source: int) -> np.n
         Distances from ``source``; ``inf`` on vertices of other connected components (libigl itself
         reports 0 there, which we do not pass on).
     """
-    V, F = _check_mesh(vertices, faces)
+    V, F = check_mesh(vertices, faces, "geodesics")
     source = int(source)
     if not 0 <= source < len(V):
         raise InputError(f"source vertex {source} is not in [0, {len(V)})")
@@ -162,7 +149,7 @@ class GeodesicDistances:
             raise InputError(f"method must be 'heat' or 'exact', got {method!r}")
         if not (cross_component == "diameter" or isinstance(cross_component, (int, float))):
             raise InputError(f"cross_component must be 'diameter' or a number, got {cross_component!r}")
-        self.vertices, self.faces = _check_mesh(vertices, faces)
+        self.vertices, self.faces = check_mesh(vertices, faces, "geodesics")
         self.method = method
         self.cache = bool(cache)
         self.n_vertices = len(self.vertices)
