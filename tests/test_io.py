@@ -1,6 +1,7 @@
 """Tests for ifmatch.data.io: round trips, vertex order, validation errors, normalisation, canonical frame."""
 
 import json
+import re
 import os
 
 import numpy as np
@@ -357,3 +358,55 @@ def test_anny_to_canonical_is_a_rotation_and_works_on_torch():
     xt = torch.as_tensor(x)
     torch.testing.assert_close(anny_to_canonical(xt), torch.as_tensor(y))
     torch.testing.assert_close(canonical_to_anny(anny_to_canonical(xt)), xt)
+
+
+# ------------------------------------------------------------------ truncated files, one validator, outputs
+def test_truncated_off_and_ascii_ply_refused(tmp_path, shuffled_sphere):
+    v, f = shuffled_sphere
+    p = save_mesh(tmp_path / "m.off", v, f)
+    lines = p.read_bytes().splitlines(keepends=True)
+    p.write_bytes(b"".join(lines[: 2 + len(v) + len(f) // 2]))  # cut in the face section
+    one_line_error(load_shape, p, match="truncated OFF")
+    q = tmp_path / "a.ply"
+    data = trimesh.Trimesh(v, f, process=False).export(file_type="ply", encoding="ascii")
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    q.write_bytes(data[:end] + b"".join(data[end:].splitlines(keepends=True)[: len(v) // 2]))
+    one_line_error(load_shape, q, match=f"declares {len(v)} vertex rows, the file holds {len(v) // 2}")
+
+
+def test_check_mesh_is_the_one_validator():
+    from ifmatch.data import corrupt, io, sdf
+    from ifmatch.eval import geodesics
+
+    assert sdf.check_mesh is io.check_mesh and geodesics.check_mesh is io.check_mesh
+    assert not hasattr(corrupt, "_check_mesh") and not hasattr(geodesics, "_check_mesh")
+    v, f = io.check_mesh(np.eye(3).tolist(), [[0, 1, 2.0]], "m")
+    assert v.dtype == np.float64 and f.dtype == np.int64 and v.flags.c_contiguous
+    for verts, faces, match in [(np.eye(3), None, "m: needs a triangle mesh"),
+                                (np.eye(3), [[0, 1, 3]], "m: 1 faces index outside the 3 vertices"),
+                                (np.eye(3), [[0, 1.5, 2]], "m: face indices are not integers"),
+                                (np.eye(3), np.zeros((0, 3), int), "F >= 1"),
+                                (np.zeros((0, 3)), [[0, 1, 2]], "m: empty geometry"),
+                                (np.eye(3) * np.nan, [[0, 1, 2]], "m: 3 vertices have NaN"),
+                                (np.full((3, 3), "a"), [[0, 1, 2]], "m: vertices are not real numbers"),
+                                (np.ones((3, 3), bool), [[0, 1, 2]], "not real numbers"),
+                                ([[0, 0], [1, 1, 1]], [[0, 1, 2]], "m: vertices are not an (N, 3) array")]:
+        one_line_error(io.check_mesh, verts, faces, "m", match=re.escape(match))
+
+
+def test_check_out_not_input(tmp_path):
+    from ifmatch.data.io import check_out_not_input
+
+    a = tmp_path / "a.ply"
+    a.write_bytes(b"x")
+    (tmp_path / "link.ply").symlink_to(a)
+    assert check_out_not_input(tmp_path / "map.txt", a, None) == tmp_path / "map.txt"
+    for out in (a, tmp_path / "link.ply", tmp_path / "sub" / ".." / "a.ply", tmp_path):
+        (tmp_path / "sub").mkdir(exist_ok=True)
+        one_line_error(check_out_not_input, out, tmp_path / "other.ply", a, tmp_path, match="is also an input")
+    assert "--map-out" in one_line_error(check_out_not_input, a, a, option="--map-out")
+
+
+def test_map_with_huge_entry_is_one_line_error(tmp_path):
+    (tmp_path / "m.txt").write_text("0\n" + "9" * 30 + "\n")
+    one_line_error(load_map, tmp_path / "m.txt", match="line 2")

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ifmatch.data import formats
 from ifmatch.errors import InputError
 
 __all__ = [
@@ -31,7 +32,11 @@ __all__ = [
     "load_shape",
     "load_mesh",
     "load_points",
+    "check_vertices",
+    "check_faces",
+    "check_mesh",
     "validate_geometry",
+    "check_out_not_input",
     "save_mesh",
     "save_cloud",
     "save_map",
@@ -116,21 +121,105 @@ class Shape:
 # ----------------------------------------------------------------------------------------------------------
 # Validation
 # ----------------------------------------------------------------------------------------------------------
-def _check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
-    v = np.asarray(vertices)
+def check_vertices(vertices: Any, where: str = "geometry") -> np.ndarray:
+    """Check an (N, 3) array of finite real coordinates, N >= 1.
+
+    Parameters
+    ----------
+    vertices : (N, 3) array-like
+    where : str
+        Prefix of messages (usually the file path or the function's name).
+
+    Returns
+    -------
+    (N, 3) C-contiguous float64 array (a copy only when needed).
+
+    Raises
+    ------
+    InputError
+        Empty, wrong shape, not real numbers (strings, booleans, complex, objects), NaN or infinite values.
+    """
+    try:
+        v = np.asarray(vertices)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise InputError(f"{where}: vertices are not an (N, 3) array ({formats.reason(exc)})") from None
     if v.size == 0:
         raise InputError(f"{where}: empty geometry (no vertices)")
     if v.ndim != 2 or v.shape[1] != 3:
         raise InputError(f"{where}: vertices must have shape (N, 3), got {v.shape}")
-    try:
-        v = v.astype(np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{where}: vertices are not numeric ({exc})") from None
+    if not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)) or v.dtype == bool:
+        raise InputError(f"{where}: vertices are not real numbers (dtype {v.dtype})")
+    v = np.ascontiguousarray(v, dtype=np.float64)
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():
-        raise InputError(f"{where}: {int(bad.sum())} vertices have NaN or infinite coordinates "
-                         f"(first at index {int(np.flatnonzero(bad)[0])})")
+        n_bad = int(bad.sum())
+        raise InputError(f"{where}: {n_bad} {'vertex has' if n_bad == 1 else 'vertices have'} NaN or infinite "
+                         f"coordinates (first at index {int(np.flatnonzero(bad)[0])})")
     return v
+
+
+def check_faces(faces: Any, n_vertices: int, where: str = "geometry") -> np.ndarray:
+    """Check (F, 3) triangle indices, F >= 1, integer-valued and inside ``[0, n_vertices)``.
+
+    Parameters
+    ----------
+    faces : (F, 3) array-like of integers (integral floats are accepted)
+    n_vertices : int
+    where : str
+        Prefix of messages.
+
+    Returns
+    -------
+    (F, 3) C-contiguous int64 array.
+
+    Raises
+    ------
+    InputError
+        Empty, wrong shape, non-integer or out-of-range indices.
+    """
+    try:
+        f = np.asarray(faces)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: faces are not an (F, 3) array ({formats.reason(exc)})") from None
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise InputError(f"{where}: faces must be triangles of shape (F, 3) with F >= 1, got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer) or f.dtype == bool:
+        if (not np.issubdtype(f.dtype, np.floating) or not np.all(np.isfinite(f))
+                or not np.all(np.mod(f, 1) == 0) or np.abs(f).max() > 2**62):
+            raise InputError(f"{where}: face indices are not integers")
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    if f.min() < 0 or f.max() >= n_vertices:
+        bad = int(((f < 0) | (f >= n_vertices)).any(axis=1).sum())
+        raise InputError(f"{where}: {bad} faces index outside the {n_vertices} vertices "
+                         f"(indices {f.min()}..{f.max()})")
+    return f
+
+
+def check_mesh(vertices: Any, faces: Any, where: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """The one validator of an in-memory triangle mesh (every module of the package calls this one).
+
+    Parameters
+    ----------
+    vertices : (V, 3) array-like of finite reals
+    faces : (F, 3) array-like of integers in ``[0, V)``, F >= 1
+    where : str
+        Prefix of messages (a path, a function or variant name).
+
+    Returns
+    -------
+    vertices : (V, 3) C-contiguous float64 array
+    faces : (F, 3) C-contiguous int64 array
+        The dtypes libigl wants. Nothing is reordered or removed (see :func:`validate_geometry` for that).
+
+    Raises
+    ------
+    InputError
+        ``faces`` None (a point cloud where a mesh is needed), or as :func:`check_vertices` / :func:`check_faces`.
+    """
+    if faces is None:
+        raise InputError(f"{where}: needs a triangle mesh, got a point cloud (faces is None)")
+    v = check_vertices(vertices, where)
+    return v, check_faces(faces, len(v), where)
 
 
 def validate_geometry(
@@ -161,24 +250,14 @@ def validate_geometry(
         Empty geometry, non-finite coordinates, faces that are not integer triangles, indices outside
         ``[0, N)``, or no face left after cleaning.
     """
-    v = _check_vertices(vertices, where)
+    v = check_vertices(vertices, where)
     flags: dict[str, Any] = {}
     if faces is None:
         return v, None, flags
     f = np.asarray(faces)
     if f.size == 0:
         return v, None, flags
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise InputError(f"{where}: faces must be triangles of shape (F, 3), got {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        if not np.all(np.isfinite(f)) or not np.all(np.mod(f, 1) == 0):
-            raise InputError(f"{where}: face indices are not integers")
-    f = f.astype(np.int64)
-    n = len(v)
-    if f.min() < 0 or f.max() >= n:
-        bad = int(((f < 0) | (f >= n)).any(axis=1).sum())
-        raise InputError(f"{where}: {bad} faces index outside the {n} vertices (indices {f.min()}..{f.max()})")
-
+    f = check_faces(f, len(v), where)
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
     diag2 = float(np.sum((v.max(0) - v.min(0)) ** 2))
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
@@ -248,7 +327,7 @@ def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
                     break
             if len(vals) < 3:
                 if started:
-                    raise InputError(f"{path}: line {lineno} has fewer than 3 numeric columns: {s[:40]!r}")
+                    raise InputError(f"{path}: line {lineno} has fewer than 3 numeric columns: {formats.excerpt(s)}")
                 continue  # header (a title, a point count, column names)
             started = True
             rows.append(vals)
@@ -258,23 +337,6 @@ def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
     return np.array([r[:ncols] for r in rows], dtype=np.float64), ncols
 
 
-def _load_trimesh(path: Path):
-    import trimesh
-
-    kwargs: dict[str, Any] = {"process": False}
-    if path.suffix.lower() == ".obj":
-        kwargs.update(maintain_order=True, skip_materials=True)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # trimesh's own chatter (texture medians, etc.)
-            return trimesh.load(str(path), **kwargs)
-    except InputError:
-        raise
-    except Exception as exc:  # trimesh raises many types on a broken file
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputError(f"{path}: cannot read {path.suffix} file ({msg})") from None
-
-
 def _weld_exact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge exactly equal vertices, keeping the order of first occurrence (for STL triangle soups)."""
     _, first, inv = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
@@ -282,6 +344,46 @@ def _weld_exact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     return vertices[first[order]], rank[inv.reshape(-1)][faces]
+
+
+def _load_npy(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points (N, 3) and normals (N, 3) or None of a .npy cloud; the header is checked before any allocation."""
+    try:
+        with open(p, "rb") as fh:
+            shape, dtype = formats.npy_header(fh, p.stat().st_size, str(p))
+    except InputError as exc:
+        raise InputError(f"{p}: cannot read .npy file ({str(exc).removeprefix(f'{p}: ')})") from None
+    if not shape or 0 in shape:
+        raise InputError(f"{p}: empty geometry (no points)")
+    if len(shape) != 2 or shape[1] not in (3, 6):
+        raise InputError(f"{p}: a .npy cloud must have shape (N, 3) or (N, 6), got {shape}")
+    if dtype.kind not in "iuf":
+        raise InputError(f"{p}: .npy cloud is not real numbers (dtype {dtype})")
+    try:
+        arr = np.load(p, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - numpy raises many types on a broken file
+        raise InputError(f"{p}: cannot read .npy file ({formats.reason(exc)})") from None
+    return arr[:, :3], (arr[:, 3:6] if arr.shape[1] == 6 else None)
+
+
+_READERS = {".ply": formats.read_ply, ".off": formats.read_off, ".obj": formats.read_obj, ".stl": formats.read_stl}
+
+
+def _read_raw(p: Path, suffix: str) -> tuple[Any, Any, Any]:
+    """(vertices, faces or None, normals or None) as the file holds them, before validation."""
+    if suffix in (".xyz", ".pts"):
+        data, ncols = _parse_text_points(p)
+        return data[:, :3], None, (data[:, 3:6] if suffix == ".xyz" and ncols == 6 else None)
+    if suffix == ".npy":
+        vertices, normals = _load_npy(p)
+        return vertices, None, normals
+    raw = _READERS[suffix](p.read_bytes(), str(p))
+    vertices, faces = raw["vertices"], raw["faces"]
+    if suffix == ".stl" and faces is not None and len(faces):
+        vertices, faces = _weld_exact(vertices, faces)
+    if len(vertices) == 0:
+        raise InputError(f"{p}: empty geometry (no vertices)")
+    return vertices, faces, raw["normals"]
 
 
 def load_shape(path: str | os.PathLike, *, allow_cloud: bool = True) -> Shape:
@@ -323,54 +425,7 @@ def load_shape(path: str | os.PathLike, *, allow_cloud: bool = True) -> Shape:
         raise InputError(f"{p}: unknown format {suffix or '(no suffix)'!r}; "
                          f"expected one of {', '.join(sorted(set(MESH_SUFFIXES + CLOUD_SUFFIXES)))}")
     where = str(p)
-    vertices: Any
-    faces: Any = None
-    normals: Any = None
-    if suffix in (".xyz", ".pts"):
-        data, ncols = _parse_text_points(p)
-        vertices = data[:, :3]
-        if suffix == ".xyz" and ncols == 6:
-            normals = data[:, 3:6]
-    elif suffix == ".npy":
-        try:
-            arr = np.load(p, allow_pickle=False)
-        except Exception as exc:
-            raise InputError(f"{p}: cannot read .npy file ({str(exc).splitlines()[0] if str(exc) else exc!r})") from None
-        if arr.size == 0:
-            raise InputError(f"{p}: empty geometry (no points)")
-        if arr.ndim != 2 or arr.shape[1] not in (3, 6):
-            raise InputError(f"{p}: a .npy cloud must have shape (N, 3) or (N, 6), got {arr.shape}")
-        if not np.issubdtype(arr.dtype, np.number):
-            raise InputError(f"{p}: .npy cloud is not numeric (dtype {arr.dtype})")
-        vertices = arr[:, :3]
-        normals = arr[:, 3:6] if arr.shape[1] == 6 else None
-    else:
-        import trimesh
-
-        obj = _load_trimesh(p)
-        if isinstance(obj, trimesh.Scene):
-            geoms = list(obj.geometry.values())
-            if len(geoms) == 0:
-                raise InputError(f"{p}: empty geometry (the file holds no mesh or points)")
-            if len(geoms) > 1:
-                raise InputError(f"{p}: holds {len(geoms)} separate geometries; expected one mesh or cloud")
-            obj = geoms[0]
-        if isinstance(obj, trimesh.Trimesh):
-            vertices, faces = np.asarray(obj.vertices), np.asarray(obj.faces)
-            if suffix == ".stl" and len(faces):
-                vertices, faces = _weld_exact(np.asarray(vertices, dtype=np.float64), faces)
-        elif isinstance(obj, trimesh.PointCloud):
-            vertices = np.asarray(obj.vertices)
-            raw = obj.metadata.get("_ply_raw", {}) if hasattr(obj, "metadata") else {}
-            data = raw.get("vertex", {}).get("data") if isinstance(raw, dict) else None
-            names = getattr(getattr(data, "dtype", None), "names", None) or ()
-            if all(k in names for k in ("nx", "ny", "nz")):
-                normals = np.stack([np.asarray(data[k], dtype=np.float64).reshape(-1) for k in ("nx", "ny", "nz")], 1)
-        else:
-            raise InputError(f"{p}: unsupported content ({type(obj).__name__}); expected a mesh or a point cloud")
-        if np.asarray(vertices).size == 0:
-            raise InputError(f"{p}: empty geometry (no vertices)")
-
+    vertices, faces, normals = _read_raw(p, suffix)
     v, f, flags = validate_geometry(vertices, faces, where=where)
     if f is None and not allow_cloud:
         raise InputError(f"{p}: has no faces (a point cloud) but a mesh is required")
@@ -401,6 +456,48 @@ def load_points(path: str | os.PathLike) -> Shape:
 # ----------------------------------------------------------------------------------------------------------
 # Saving
 # ----------------------------------------------------------------------------------------------------------
+def _same_path(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_out_not_input(out: str | os.PathLike, *inputs: str | os.PathLike | None, option: str = "--out") -> Path:
+    """Refuse an output path that is one of the inputs (the same file or folder, through links and ``..``).
+
+    Call it before the first write of any command that reads files and writes one (``match``, ``evaluate``,
+    ``preprocess``, ``data variants``): writing there would replace the input.
+
+    Parameters
+    ----------
+    out : path-like
+        The file or folder about to be written.
+    *inputs : path-like or None
+        Every file or folder read (None entries are skipped).
+    option : str
+        The option named in the message.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    InputError
+        ``out`` is one of ``inputs``.
+    """
+    o = Path(out)
+    for i in inputs:
+        if i is not None and _same_path(o, Path(i)):
+            raise InputError(f"{option} {o} is also an input ({i}); writing there would replace it: "
+                             "choose another output path")
+    return o
+
+
 def jsonable(x: Any) -> Any:
     """``x`` with numpy arrays/scalars, tuples and paths made JSON-serialisable; NaN and inf become None."""
     if isinstance(x, dict):
@@ -449,18 +546,6 @@ def _ply_bytes(vertices: np.ndarray, faces: np.ndarray | None = None, normals: n
     return out
 
 
-def _check_faces_for_save(faces: Any, n: int, where: str) -> np.ndarray:
-    f = np.asarray(faces)
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise InputError(f"{where}: faces must have shape (F, 3) with F > 0, got {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        raise InputError(f"{where}: faces must be integers, got dtype {f.dtype}")
-    f = f.astype(np.int64)
-    if f.min() < 0 or f.max() >= n:
-        raise InputError(f"{where}: faces index outside the {n} vertices")
-    return f
-
-
 def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> Path:
     """Save a triangle mesh atomically; the format follows the suffix (.ply .off .obj .stl).
 
@@ -480,8 +565,8 @@ def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
     suffix = p.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise InputError(f"{p}: cannot save a mesh as {suffix or '(no suffix)'!r}; use one of {', '.join(MESH_SUFFIXES)}")
-    v = _check_vertices(vertices, str(p))
-    f = _check_faces_for_save(faces, len(v), str(p))
+    v = check_vertices(vertices, str(p))
+    f = check_faces(faces, len(v), str(p))
     if suffix == ".ply":
         data = _ply_bytes(v, f)
     elif suffix == ".off":
@@ -516,7 +601,7 @@ def save_cloud(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray 
     suffix = p.suffix.lower()
     if suffix not in (".ply", ".xyz", ".npy"):
         raise InputError(f"{p}: cannot save a cloud as {suffix or '(no suffix)'!r}; use .ply, .xyz or .npy")
-    v = _check_vertices(points, str(p))
+    v = check_vertices(points, str(p))
     n = None
     if normals is not None:
         n = np.asarray(normals, dtype=np.float64)
@@ -588,9 +673,12 @@ def load_map(path: str | os.PathLike, *, n_source: int | None = None, n_target: 
             if not s:
                 continue
             try:
-                vals.append(int(s))
+                v = int(s)
             except ValueError:
-                raise InputError(f"{p}: line {lineno} is not an integer: {s[:40]!r}") from None
+                raise InputError(f"{p}: line {lineno} is not an integer: {formats.excerpt(s)}") from None
+            if not -1 <= v < 2**62:
+                raise InputError(f"{p}: map entries must be >= -1 and index a shape (line {lineno}: {formats.excerpt(s)})")
+            vals.append(v)
     m = np.asarray(vals, dtype=np.int64)
     if m.size == 0:
         raise InputError(f"{p}: empty map file")
@@ -686,7 +774,7 @@ def normalise(vertices: np.ndarray, *, margin: float = NORMALISATION_MARGIN) -> 
     normalisation : Normalisation
         ``normalisation.invert(vertices_n)`` gives ``vertices`` back.
     """
-    v = _check_vertices(vertices, "normalise")
+    v = check_vertices(vertices, "normalise")
     if not (np.isfinite(margin) and margin > 0):
         raise InputError(f"normalise: margin must be positive, got {margin}")
     centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
