@@ -144,3 +144,120 @@ def test_builder_must_produce_required(tmp_path):
     with pytest.raises(CacheError):
         cached_npz(tmp_path / "e.npz", "k", lambda: {"a": 1}, required=("b",))
     assert _listing(tmp_path) == []
+
+
+# ------------------------------------------------------------------ one short line for any broken entry
+def _npz_with_member(path, payload: bytes, name="a.npy"):
+    import zipfile
+
+    with zipfile.ZipFile(path, "w") as zf:  # valid zip structure and CRCs: only the .npy inside is wrong
+        zf.writestr(name, payload)
+
+
+def test_corrupt_entry_message_is_one_short_line(tmp_path):
+    import struct
+
+    p = tmp_path / "e.npz"
+    garbage = bytes(range(256)) * 924  # 236,544 bytes of binary "header"
+    _npz_with_member(p, b"\x93NUMPY\x02\x00" + struct.pack("<I", len(garbage)) + garbage)
+    with pytest.raises(CacheError) as ei:
+        load_entry(p)
+    msg = str(ei.value)
+    assert "\n" not in msg and len(msg) < 300 and msg.isprintable(), msg[:300]
+    with pytest.warns(CacheWarning) as rec:
+        cached_npz(p, "k", _builder([]))
+    assert len(str(rec[0].message)) < 300
+
+
+def test_huge_shape_in_a_member_header_refused_before_allocating(tmp_path):
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10**12, 3)})
+    p = tmp_path / "e.npz"
+    _npz_with_member(p, buf.getvalue() + b"\0" * 64)  # would be 24 TB: a MemoryError before this check
+    with pytest.raises(CacheError, match=r"truncated \.npy data.*\(1000000000000, 3\)"):
+        load_entry(p)
+    _npz_with_member(p, b"not an npy at all")
+    with pytest.raises(CacheError, match="not a readable .npy header"):
+        load_entry(p)
+
+
+# ------------------------------------------------------------------ stale temporary files of killed writers
+_KILLED_WRITER = r"""
+import sys, time
+from ifmatch.data.cache import atomic_write
+def writer(f):
+    f.write(b"half")
+    f.flush()
+    print("writing", flush=True)
+    time.sleep(600)
+atomic_write(sys.argv[1], writer)
+"""
+
+
+def _tmps(d):
+    return sorted(n for n in os.listdir(d) if n.endswith(".tmp"))
+
+
+def test_killed_writer_tmp_removed_by_next_write_live_one_kept(tmp_path):
+    import subprocess
+    import sys
+
+    from _fixtures import subprocess_env
+
+    procs = [subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(tmp_path / f"{n}.bin")],
+                              stdout=subprocess.PIPE, env=subprocess_env()) for n in ("dead", "live")]
+    try:
+        for pr in procs:
+            assert pr.stdout.readline().strip() == b"writing"
+        dead, live = procs
+        dead.kill()
+        dead.wait()
+        names = _tmps(tmp_path)
+        assert len(names) == 2 and any(f".{dead.pid}-" in n for n in names)  # the pid is in the name
+        atomic_write(tmp_path / "other.bin", lambda f: f.write(b"x"))  # first write here: sweeps the folder
+        left = _tmps(tmp_path)
+        assert len(left) == 1 and f".{live.pid}-" in left[0]  # the live writer's file is never touched
+    finally:
+        for pr in procs:
+            pr.kill()
+            pr.wait()
+
+
+def test_sweep_by_age_for_files_it_cannot_attribute(tmp_path):
+    import time
+
+    from ifmatch.data.cache import STALE_TMP_AGE_S, sweep_stale_tmp
+
+    legacy_old, legacy_new = tmp_path / ".a.npz.abcd1234.tmp", tmp_path / ".b.npz.wxyz_789.tmp"
+    foreign = tmp_path / ".c.npz.1-00000000.q1w2e3r4.tmp"  # another host's pid: cannot be checked here
+    user = tmp_path / ".notes.tmp"  # not a name atomic_write makes
+    for f in (legacy_old, legacy_new, foreign, user):
+        f.write_bytes(b"x")
+    old = time.time() - STALE_TMP_AGE_S - 60
+    for f in (legacy_old, foreign, user):
+        os.utime(f, (old, old))
+    removed = sweep_stale_tmp(tmp_path)
+    assert sorted(p.name for p in removed) == sorted([legacy_old.name, foreign.name])
+    assert legacy_new.exists() and user.exists()
+
+
+def test_sweep_sees_through_pid_reuse(tmp_path):
+    import subprocess
+    import time
+
+    from ifmatch.data.cache import _HOST_TAG, sweep_stale_tmp
+
+    other = subprocess.Popen(["sleep", "60"])  # a live process that cannot have written the file below
+    try:
+        f = tmp_path / f".a.npz.{other.pid}-{_HOST_TAG}.abcd1234.tmp"
+        f.write_bytes(b"x")
+        old = time.time() - 3600
+        os.utime(f, (old, old))  # written an hour before that process started: its writer is gone
+        g = tmp_path / f".b.npz.{other.pid}-{_HOST_TAG}.abcd1234.tmp"
+        g.write_bytes(b"x")  # written after it started: it may be the writer
+        assert [p.name for p in sweep_stale_tmp(tmp_path)] == [f.name] and g.exists()
+    finally:
+        other.kill()
+        other.wait()

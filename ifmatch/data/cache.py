@@ -3,7 +3,8 @@
 Writes go to a temporary file in the destination folder, are flushed and fsynced, then renamed over the
 destination with ``os.replace`` (atomic on POSIX and Windows within one file system). An interrupted run
 (exception, Ctrl-C, killed process) therefore leaves either the old file or the new one, never half of one;
-at worst a hidden ``.<name>.*.tmp`` file, which is never read.
+at worst a hidden temporary file ``.<name>.<pid>-<host>.<random>.tmp``, which is never read and is removed by
+the next atomic write into the same folder once its writer is dead (:func:`sweep_stale_tmp`).
 
 A cache entry stores its own key (``cache_key`` array inside the ``.npz``). The key hashes the geometry
 (vertex and face bytes) and every parameter that changes the result, including a format version. On load
@@ -16,7 +17,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import socket
 import tempfile
+import time
 import warnings
 import zipfile
 from collections.abc import Callable, Iterable, Mapping
@@ -25,12 +29,15 @@ from typing import IO, Any
 
 import numpy as np
 
+from ifmatch.data.formats import npy_header, reason
 from ifmatch.errors import CacheError, InputError
 
 __all__ = [
     "CacheWarning",
     "KEY_FIELD",
     "atomic_write",
+    "sweep_stale_tmp",
+    "STALE_TMP_AGE_S",
     "atomic_save_npz",
     "geometry_hash",
     "cache_key",
@@ -51,8 +58,86 @@ def _umask() -> int:
     return mask
 
 
+STALE_TMP_AGE_S = 24 * 3600.0
+"""A temporary file whose writer cannot be checked (another host, an older name) is stale after this long."""
+
+_HOST_TAG = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]
+_OURS = re.compile(r"^\..+\.(\d+)-([0-9a-f]{8})\.[A-Za-z0-9_]+\.tmp$")  # .<name>.<pid>-<host>.<random>.tmp
+_LEGACY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")  # .<name>.<random>.tmp (before the pid was in the name)
+_SWEPT: set[str] = set()
+
+
+def _process_start(pid: int) -> float | None:
+    """Start time (seconds since the epoch) of a live process on Linux; None if it cannot be told."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            ticks = int(fh.read().rsplit(b")", 1)[1].split()[19])
+        with open("/proc/stat", "rb") as fh:
+            btime = next(int(line.split()[1]) for line in fh if line.startswith(b"btime"))
+        return btime + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
+
+
+def _writer_alive(pid: int, mtime: float) -> bool:
+    """Whether process ``pid`` may still be writing a file last modified at ``mtime`` (pid reuse ruled out)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        pass
+    start = _process_start(pid)
+    return start is None or start <= mtime + 1.0  # a process started after the file was written is not its writer
+
+
+def sweep_stale_tmp(folder: str | os.PathLike, *, max_age_s: float = STALE_TMP_AGE_S) -> list[Path]:
+    """Remove the temporary files that killed atomic writes left in ``folder``.
+
+    A temporary file named by :func:`atomic_write` carries its writer's pid and host: it is removed when that
+    pid is dead on this host (or now belongs to a process started after the file was last written). A live
+    writer's file is never touched. Files from another host, or named before the pid was added, are removed
+    only when older than ``max_age_s``.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    removed: list[Path] = []
+    now = time.time()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        name = entry.name
+        if not (name.startswith(".") and name.endswith(".tmp")):
+            continue
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            mtime = entry.stat(follow_symlinks=False).st_mtime
+            ours = _OURS.match(name)
+            if ours and ours.group(2) == _HOST_TAG:
+                stale = not _writer_alive(int(ours.group(1)), mtime)
+            else:
+                stale = bool(ours or _LEGACY.match(name)) and now - mtime > max_age_s
+            if stale:
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+        except OSError:  # gone meanwhile, or not ours to remove
+            continue
+    return removed
+
+
 def atomic_write(path: str | os.PathLike, writer: Callable[[IO[bytes]], Any]) -> Path:
     """Write a file atomically: ``writer(f)`` fills a temporary binary file that then replaces ``path``.
+
+    The first write of this process into a folder also removes the temporary files that killed writers
+    left there (:func:`sweep_stale_tmp`).
 
     Parameters
     ----------
@@ -69,7 +154,12 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[IO[bytes]], Any]) ->
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    folder = os.path.abspath(path.parent)
+    if folder not in _SWEPT:
+        _SWEPT.add(folder)
+        sweep_stale_tmp(folder)
+    prefix = f".{path.name}.{os.getpid()}-{_HOST_TAG}."
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=path.parent)
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions of a new file
         with os.fdopen(fd, "wb") as f:
@@ -152,6 +242,25 @@ def cache_key(vertices: np.ndarray, faces: np.ndarray | None, params: Mapping[st
     return h.hexdigest()
 
 
+def _read_npz(path: Path) -> dict:
+    """Every array of an ``.npz``; each member's .npy header is checked against its size before it is read."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    raise CacheError(f"{path}: unreadable cache entry (member {info.filename[:40]!r} is not .npy)")
+                with zf.open(info) as fh:
+                    npy_header(fh, info.file_size, info.filename[:40])
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}  # reads every member: zip CRCs are verified here
+    except CacheError:
+        raise
+    except InputError as exc:  # a member's header does not match its size
+        raise CacheError(f"{path}: unreadable cache entry ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - a broken entry is rebuilt whatever numpy or zipfile raised
+        raise CacheError(f"{path}: unreadable cache entry ({type(exc).__name__}: {reason(exc)})") from None
+
+
 def load_entry(path: str | os.PathLike, key: str | None = None, required: Iterable[str] = ()) -> dict:
     """Read a whole ``.npz`` entry and check it.
 
@@ -177,11 +286,7 @@ def load_entry(path: str | os.PathLike, key: str | None = None, required: Iterab
     path = Path(path)
     if not path.is_file():
         raise CacheError(f"{path}: no cache entry")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}  # reads every member: zip CRCs are verified here
-    except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError) as exc:
-        raise CacheError(f"{path}: unreadable cache entry ({type(exc).__name__}: {exc})") from None
+    data = _read_npz(path)
     for k, a in list(data.items()):
         if a.ndim == 0 and a.dtype.kind == "U":
             data[k] = str(a)
@@ -200,6 +305,7 @@ def cached_npz(
     key: str,
     build: Callable[[], Mapping[str, Any]],
     required: Iterable[str] = (),
+    check: Callable[[dict], Any] | None = None,
 ) -> tuple[dict, bool]:
     """Load the entry at ``path`` if it is valid for ``key``, else build it, save it atomically, return it.
 
@@ -213,6 +319,9 @@ def cached_npz(
         Computes the entry (only called on a miss).
     required : iterable of str
         Arrays a valid entry must hold (besides the key).
+    check : callable, optional
+        Further validation of a loaded entry (e.g. shapes and finite values); raising :class:`CacheError`
+        makes it a miss.
 
     Returns
     -------
@@ -225,7 +334,10 @@ def cached_npz(
     required = tuple(required)
     if path.exists():
         try:
-            return load_entry(path, key, required), True
+            data = load_entry(path, key, required)
+            if check is not None:
+                check(data)
+            return data, True
         except CacheError as exc:
             warnings.warn(f"{exc}; rebuilding", CacheWarning, stacklevel=2)
     built = dict(build())
