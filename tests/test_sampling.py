@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from ifmatch.cli import main as cli_main
 from ifmatch.data.cache import KEY_FIELD, CacheWarning, load_entry
-from ifmatch.errors import InputError
+from ifmatch.errors import CacheError, InputError
 from ifmatch.data.io import load_mesh
 from ifmatch.data.sampling import (
     FULL_SIZES,
@@ -17,10 +18,14 @@ from ifmatch.data.sampling import (
     SAMPLE_KEYS,
     SIGMAS,
     add_cli,
+    check_preprocessed,
     default_sizes,
+    load_preprocessed,
     preprocess_cached,
+    preprocess_file,
     preprocess_many,
     preprocess_mesh,
+    preprocess_params,
     sample_surface,
     sample_volume,
     surface_targets,
@@ -282,3 +287,158 @@ def test_preprocess_many_reports_failures_after_finishing_others(tmp_path, body,
         preprocess_many(sorted(src.glob("*.ply")), tmp_path / "o", workers=1, n_surface=10, n_volume=50,
                         progress=False)
     assert sorted(os.listdir(tmp_path / "o")) == ["b.npz"]
+
+
+# ------------------------------------------------------------------ bad arguments, outputs that are inputs, workers
+def test_seeds_and_counts_checked_before_any_allocation(body):
+    with pytest.raises(InputError, match="seed must be a non-negative integer, got -1"):
+        preprocess_mesh(*body, n_surface=10, n_volume=10, seed=-1)
+    with pytest.raises(InputError, match="seed must be a non-negative integer"):
+        preprocess_params(seed=-1)
+    with pytest.raises(InputError, match=r"n_surface must be at most 20,000,000 .* got 10,000,000,000"):
+        preprocess_params(n_surface=10**10)
+    with pytest.raises(InputError, match="at most"):
+        sample_surface(*body, 10**10, 0)  # would be a MemoryError (74.5 GiB) without the bound
+    with pytest.raises(InputError, match="non-negative"):
+        sample_surface(*body, 10, None)  # None (fresh entropy) is refused: be explicit
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--seed", "-1"], "--seed must be a non-negative integer, got -1"),
+    (["--n-surface", "1e10"], "--n-surface must be at most 20,000,000"),
+    (["--n-volume", "10000000000"], "--n-volume must be at most 20,000,000"),
+    (["--n-surface", "2.5"], "--n-surface must be a non-negative integer, got '2.5'"),
+    (["--n-surface", "abc"], "--n-surface must be a non-negative integer, got 'abc'"),
+])
+def test_cli_bad_numbers_are_one_line_errors(tmp_path, body, argv, match, capsys):
+    src = tmp_path / "m.ply"
+    trimesh.Trimesh(*body, process=False).export(src)
+    rc = cli_main(["preprocess", str(src), "--out", str(tmp_path / "pre"), "--quiet", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and match in err and err.count("\n") == 1, err
+    assert not (tmp_path / "pre").exists()
+
+
+def test_cli_scientific_counts_accepted(tmp_path, body):
+    src = tmp_path / "m.ply"
+    trimesh.Trimesh(*body, process=False).export(src)
+    args = _parse(["preprocess", str(src), "--out", str(tmp_path / "pre"), "--n-surface", "1e2",
+                   "--n-volume", "3e2", "--workers", "1", "--quiet"])
+    assert args.func(args) == 0
+    assert load_preprocessed(tmp_path / "pre" / "m.npz")["volume_points"].shape == (300, 3)
+
+
+def test_out_equal_to_an_input_refused(tmp_path, body):
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    src = folder / "m.ply"
+    trimesh.Trimesh(*body, process=False).export(src)
+    before = src.read_bytes()
+    for target, out in ((folder, folder), (src, src), (folder, tmp_path / "meshes" / ".." / "meshes")):
+        args = _parse(["preprocess", str(target), "--out", str(out), "--quiet"])
+        with pytest.raises(InputError, match="is also an input"):
+            args.func(args)
+    with pytest.raises(InputError, match="is also an input"):
+        preprocess_many([src], src, progress=False)
+    with pytest.raises(InputError, match="is also an input"):
+        preprocess_file(src, src)
+    assert sorted(os.listdir(folder)) == ["m.ply"] and src.read_bytes() == before
+
+
+def test_check_preprocessed_refuses_inconsistent_entries(tmp_path, body):
+    good = preprocess_mesh(*body, n_surface=20, n_volume=30)
+    assert check_preprocessed(dict(good)) is not None
+    broken = {
+        "NaN": {"volume_sdf": np.full(30, np.nan, np.float32)},
+        "shape": {"surface_normals": np.zeros((19, 3), np.float32)},
+        "dtype": {"faces": good["faces"].astype(np.float64)},
+        "face ids": {"surface_face_ids": good["surface_face_ids"] + len(good["faces"])},
+        "method": {"sdf_method": "scan"},
+        "scale": {"normalisation_scale": np.array(0.0)},
+        "faces": {"faces": good["faces"] + len(good["vertices"])},
+    }
+    for what, change in broken.items():
+        with pytest.raises(CacheError, match="invalid preprocessed entry") as ei:
+            check_preprocessed({**good, **change}, "e.npz")
+        assert "\n" not in str(ei.value), what
+    # through the cache: an entry with the right key but NaN inside is rebuilt, not trusted
+    p = tmp_path / "e.npz"
+    from ifmatch.data.cache import atomic_save_npz
+    from ifmatch.data.sampling import _key
+
+    params = preprocess_params(n_surface=20, n_volume=30)
+    v, f = body
+    atomic_save_npz(p, **{**good, "volume_sdf": np.full(30, np.nan, np.float32)},
+                    cache_key=_key(np.asarray(v, float), np.asarray(f, np.int64), params))
+    with pytest.warns(CacheWarning, match="NaN"):
+        out = preprocess_cached(*body, path=p, n_surface=20, n_volume=30)
+    assert np.isfinite(out["volume_sdf"]).all() and np.isfinite(load_preprocessed(p)["volume_sdf"]).all()
+
+
+_PARENT = r"""
+import sys
+import trimesh
+from ifmatch.data.io import save_mesh
+from ifmatch.data.sampling import preprocess_many
+d = sys.argv[1]
+m = trimesh.creation.icosphere(4)
+paths = [save_mesh(f"{d}/m{i}.ply", m.vertices * (1 + 0.1 * i), m.faces) for i in range(4)]
+preprocess_many(paths, f"{d}/out", workers=2, progress=False, n_surface=100, n_volume=4_000_000)
+"""
+
+
+def _children(pid: int) -> list[int]:
+    """Pool workers (spawned interpreters) whose parent is ``pid``, from /proc."""
+    kids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = open(f"/proc/{entry}/stat", "rb").read()
+            cmd = open(f"/proc/{entry}/cmdline", "rb").read()
+        except OSError:
+            continue
+        if int(stat.rsplit(b")", 1)[1].split()[1]) == pid and b"spawn_main" in cmd:
+            kids.append(int(entry))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat", "rb").read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads the process table from /proc")
+def test_workers_end_with_a_killed_parent(tmp_path):
+    """kill -9 of the process running preprocess_many ends its pool's workers (they used to run on forever)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from _fixtures import subprocess_env
+
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT, str(tmp_path)], env=subprocess_env(),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        guard = time.monotonic() + 600  # a hang guard for a loaded machine, not a timing
+        while len(workers) < 2 and time.monotonic() < guard and parent.poll() is None:
+            workers = _children(parent.pid)
+            time.sleep(0.2)
+        assert len(workers) == 2, "the pool did not start"
+        time.sleep(1.0)  # let the workers reach their first job
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        guard = time.monotonic() + 120
+        while any(_alive(w) for w in workers) and time.monotonic() < guard:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "pool workers outlived their killed parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        for w in workers:  # only the processes this test started
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)

@@ -29,33 +29,48 @@ and ``ifmatch preprocess`` write one ``.npz`` per mesh through the self-validati
 from __future__ import annotations
 
 import argparse
+import ctypes
 import math
+import multiprocessing as mp
 import os
+import signal
+import sys
+import threading
+import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tqdm import tqdm
+
 from ifmatch import __version__
-from ifmatch.data.cache import cache_key, cached_npz, load_entry
+from ifmatch.data.cache import CacheWarning, atomic_save_npz, cache_key, cached_npz, load_entry
 from ifmatch.errors import CacheError, IfmatchError, InputError
 from ifmatch.mode import is_quick
-from ifmatch.data.sdf import METHODS, check_mesh, orient_outward, resolve_method, signed_distance
+from ifmatch.paths import cache_dir
+from ifmatch.data.io import MESH_SUFFIXES, check_mesh, check_out_not_input, load_mesh
+from ifmatch.data.io import normalise as normalise_vertices
+from ifmatch.data.rng import as_generator, check_seed
+from ifmatch.data.sdf import METHODS, orient_outward, resolve_method, signed_distance
 
 __all__ = [
     "NEAR_FRACTION",
     "SIGMAS",
     "SAMPLE_KEYS",
     "PREPROCESS_FORMAT",
+    "MAX_SAMPLES",
     "default_sizes",
-    "as_generator",
     "sample_surface",
     "sample_volume",
     "preprocess_mesh",
     "surface_targets",
     "preprocess_params",
+    "check_preprocessed",
+    "load_preprocessed",
     "preprocess_file",
     "preprocess_cached",
     "preprocess_many",
@@ -79,6 +94,8 @@ SAMPLE_KEYS = (
     "sdf_method",
 )
 FULL_SIZES = (20_000, 400_000)
+MAX_SAMPLES = 20_000_000
+"""The largest sample count per shape (50 x the paper's 400,000 volume samples; about 2 GB of memory)."""
 QUICK_SIZES = (2_000, 20_000)
 
 
@@ -87,18 +104,13 @@ def default_sizes() -> tuple[int, int]:
     return QUICK_SIZES if is_quick() else FULL_SIZES
 
 
-def as_generator(rng: np.random.Generator | int | None) -> np.random.Generator:
-    """A ``numpy.random.Generator`` from a generator (returned as is) or a seed."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, (int, np.integer)):
-        return np.random.default_rng(rng)
-    raise InputError(f"rng must be a numpy Generator or an integer seed, got {type(rng).__name__}")
-
-
 def _count(n: Any, name: str) -> int:
+    """A sample count: a non-negative integer of at most :data:`MAX_SAMPLES` (checked before any allocation)."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise InputError(f"{name} must be a non-negative integer, got {n!r}")
+    if n > MAX_SAMPLES:
+        raise InputError(f"{name} must be at most {MAX_SAMPLES:,} samples per shape (the paper uses "
+                         f"{FULL_SIZES[0]:,} surface and {FULL_SIZES[1]:,} volume samples), got {int(n):,}")
     return int(n)
 
 
@@ -256,16 +268,13 @@ def preprocess_mesh(
         ``surface_barycentric`` (Ns, 3), ``volume_points`` (Nv, 3), ``volume_sdf`` (Nv,) float32, and
         ``sdf_method`` the route taken (``"exact"`` or ``"winding"``).
     """
-    from ifmatch.data.io import normalise as _normalise
-
     v, f = check_mesh(vertices, faces, "preprocess_mesh")
     d_surface, d_volume = default_sizes()
     n_surface = d_surface if n_surface is None else _count(n_surface, "n_surface")
     n_volume = d_volume if n_volume is None else _count(n_volume, "n_volume")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise InputError(f"seed must be an integer, got {seed!r}")
+    seed = check_seed(seed)
     if normalise:
-        vn, t = _normalise(v)
+        vn, t = normalise_vertices(v)
         centre, scale = np.asarray(t.centre, dtype=np.float64), float(t.scale)
     else:
         vn, centre, scale = v, np.zeros(3), 1.0
@@ -347,8 +356,7 @@ def preprocess_params(
     d_surface, d_volume = default_sizes()
     if sdf_method not in METHODS:
         raise InputError(f"sdf method must be one of {METHODS}, got {sdf_method!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise InputError(f"seed must be an integer, got {seed!r}")
+    seed = check_seed(seed)
     return {
         "n_surface": d_surface if n_surface is None else _count(n_surface, "n_surface"),
         "n_volume": d_volume if n_volume is None else _count(n_volume, "n_volume"),
@@ -362,6 +370,82 @@ def preprocess_params(
 
 def _key(vertices: np.ndarray, faces: np.ndarray, params: dict) -> str:
     return cache_key(vertices, faces, {**params, "format": PREPROCESS_FORMAT, "ifmatch": __version__})
+
+
+def check_preprocessed(data: dict, where: str = "preprocessed entry") -> dict:
+    """Check that a preprocessed entry is what :func:`preprocess_mesh` writes: shapes, dtypes, finite values.
+
+    Parameters
+    ----------
+    data : dict
+        Name -> array, with every key of :data:`SAMPLE_KEYS` (as :func:`ifmatch.data.cache.load_entry` returns).
+    where : str
+        Prefix of messages (the entry's path).
+
+    Returns
+    -------
+    dict
+        ``data`` itself.
+
+    Raises
+    ------
+    CacheError
+        Any inconsistency (wrong shapes, counts that disagree, NaN, face ids past the faces, an unknown
+        ``sdf_method``): the entry is then rebuilt, never trusted.
+    """
+    def bad(msg: str) -> CacheError:
+        return CacheError(f"{where}: invalid preprocessed entry ({msg})")
+
+    missing = [k for k in SAMPLE_KEYS if k not in data]
+    if missing:
+        raise bad(f"lacks {missing}")
+    arr = {k: np.asarray(data[k]) for k in SAMPLE_KEYS if k != "sdf_method"}
+    ns = len(arr["surface_points"]) if arr["surface_points"].ndim else -1
+    nv = len(arr["volume_points"]) if arr["volume_points"].ndim else -1
+    shapes = {"vertices": (None, 3), "faces": (None, 3), "normalisation_centre": (3,), "normalisation_scale": (),
+              "surface_points": (ns, 3), "surface_normals": (ns, 3), "surface_face_ids": (ns,),
+              "surface_barycentric": (ns, 3), "volume_points": (nv, 3), "volume_sdf": (nv,)}
+    for k, want in shapes.items():
+        a = arr[k]
+        if a.dtype.kind not in ("iu" if k in ("faces", "surface_face_ids") else "f"):
+            raise bad(f"{k} has dtype {a.dtype}")
+        if a.ndim != len(want) or any(w is not None and s != w for s, w in zip(a.shape, want)):
+            raise bad(f"{k} has shape {a.shape}")
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            raise bad(f"{k} holds NaN or infinite values")
+    n_vertices, n_faces = len(arr["vertices"]), len(arr["faces"])
+    if n_vertices == 0 or n_faces == 0 or arr["faces"].min() < 0 or arr["faces"].max() >= n_vertices:
+        raise bad("faces do not index the vertices")
+    fid = arr["surface_face_ids"]
+    if ns and (fid.min() < 0 or fid.max() >= n_faces):
+        raise bad("surface_face_ids do not index the faces")
+    if not float(arr["normalisation_scale"]) > 0:
+        raise bad("normalisation_scale is not positive")
+    if str(data["sdf_method"]) not in ("exact", "winding"):
+        raise bad(f"sdf_method is {str(data['sdf_method'])[:20]!r}")
+    return data
+
+
+def load_preprocessed(path: str | os.PathLike, key: str | None = None) -> dict[str, Any]:
+    """Read a preprocessed ``.npz`` entry and check it (:func:`ifmatch.data.cache.load_entry` + :func:`check_preprocessed`).
+
+    Parameters
+    ----------
+    path : path-like
+    key : str, optional
+        The expected cache key (None: not checked).
+
+    Returns
+    -------
+    dict
+        :data:`SAMPLE_KEYS` (``sdf_method`` as str) plus ``cache_key`` when stored.
+
+    Raises
+    ------
+    CacheError
+        Missing, truncated, corrupt, stale or inconsistent entry (one short line).
+    """
+    return check_preprocessed(load_entry(path, key, SAMPLE_KEYS), str(path))
 
 
 def preprocess_cached(vertices: np.ndarray, faces: np.ndarray, *, path: str | os.PathLike | None = None,
@@ -382,20 +466,17 @@ def preprocess_cached(vertices: np.ndarray, faces: np.ndarray, *, path: str | os
     dict
         :data:`SAMPLE_KEYS` plus ``cache_key``.
     """
-    from ifmatch.paths import cache_dir
-
     v, f = check_mesh(vertices, faces, "preprocess_cached")
     params = preprocess_params(**kwargs)
     key = _key(v, f, params)
     if path is None:
         path = cache_dir() / "preprocess" / f"{key[:40]}.npz"
-    data, _ = cached_npz(path, key, lambda: preprocess_mesh(v, f, **params), required=SAMPLE_KEYS)
+    data, _ = cached_npz(path, key, lambda: preprocess_mesh(v, f, **params), required=SAMPLE_KEYS,
+                         check=lambda d: check_preprocessed(d, str(path)))
     return data
 
 
 def _load_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    from ifmatch.data.io import load_mesh
-
     s = load_mesh(path)
     return s.vertices, s.faces
 
@@ -409,35 +490,81 @@ def preprocess_file(path: str | os.PathLike, out: str | os.PathLike, **kwargs: A
     hit : bool
         True when the existing file was valid and kept.
     """
+    check_out_not_input(out, path)
     v, f = _load_mesh(path)
     params = preprocess_params(**kwargs)
     key = _key(v, f, params)
-    _, hit = cached_npz(out, key, lambda: preprocess_mesh(v, f, **params), required=SAMPLE_KEYS)
+    _, hit = cached_npz(out, key, lambda: preprocess_mesh(v, f, **params), required=SAMPLE_KEYS,
+                        check=lambda d: check_preprocessed(d, str(out)))
     return Path(out), hit
 
 
-def _worker_init() -> None:
-    """One BLAS / OpenMP / torch / libigl thread per worker process (set before anything spins threads)."""
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this process when process ``parent`` ends (even by SIGKILL), so no worker outlives its pool's owner.
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``; elsewhere (or if prctl fails) a daemon thread that checks the
+    parent pid every second. Either way, a parent that died before this call ends the process at once.
+    """
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            armed = ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if not armed:
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="ifmatch-parent-watch", daemon=True).start()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    """Worker set-up: end with the parent; one BLAS / OpenMP / torch / libigl thread (before any thread starts)."""
+    _die_with_parent(parent)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "IGL_NUM_THREADS"):
         os.environ[var] = "1"
-    try:
-        import sys
-
-        if "torch" in sys.modules:
-            sys.modules["torch"].set_num_threads(1)
-    except Exception:  # noqa: BLE001 - thread settings are best effort
-        pass
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
 
 
 def _worker(job: tuple[str, str, dict]) -> str:
     """Load, preprocess and save one mesh (the mesh is re-read here so that jobs stay small)."""
     path, out, params = job
-    from ifmatch.data.cache import atomic_save_npz
-
     v, f = check_mesh(*_load_mesh(path), path)
     data = preprocess_mesh(v, f, **params)
     atomic_save_npz(out, **data, cache_key=_key(v, f, params))
     return out
+
+
+def _run_jobs(jobs: list[tuple[str, str, dict]], workers: int, bar: Any) -> list[str]:
+    """Run the jobs here (one worker) or in a process pool whose workers end with this process; the failures."""
+    failures: list[str] = []
+    if workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            try:
+                _worker(job)
+            except IfmatchError as exc:
+                failures.append(f"{job[0]}: {exc}")
+            bar.update(1)
+        return failures
+    ctx = mp.get_context("spawn")  # no fork of a process that may hold torch / OpenMP threads
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init,
+                             initargs=(os.getpid(),)) as pool:
+        futures = {pool.submit(_worker, job): job for job in jobs}
+        for fut in as_completed(futures):
+            try:
+                fut.result()
+            except IfmatchError as exc:
+                failures.append(f"{futures[fut][0]}: {exc}")
+            bar.update(1)
+    return failures
 
 
 def preprocess_many(
@@ -451,16 +578,16 @@ def preprocess_many(
 ) -> list[Path]:
     """Preprocess many mesh files into ``out_dir/<stem>.npz``, in parallel, skipping valid entries.
 
-    Existing outputs are checked in this process (stale key, truncated / corrupt file or missing arrays
-    give a :class:`~ifmatch.data.cache.CacheWarning` and a rebuild); only the misses go to the worker
-    processes, each with one thread.
+    Existing outputs are checked in this process (stale key, truncated / corrupt / inconsistent file or
+    missing arrays give a :class:`~ifmatch.data.cache.CacheWarning` and a rebuild); only the misses go to
+    the worker processes, each with one thread, which end if this process is killed.
 
     Parameters
     ----------
     paths : iterable of path-like
         Mesh files.
     out_dir : path-like
-        Created if missing.
+        Created if missing; must not be one of the inputs.
     workers : int
         Processes (1: in this process).
     progress : bool
@@ -478,12 +605,9 @@ def preprocess_many(
     Raises
     ------
     InputError
-        No paths, duplicate output names, a bad mesh (after the other meshes were processed).
+        No paths, duplicate output names, an output that is an input, a bad mesh (after the other meshes
+        were processed).
     """
-    from tqdm import tqdm
-
-    from ifmatch.data.cache import CacheWarning
-
     paths = [Path(p) for p in paths]
     if not paths:
         raise InputError("preprocess: no mesh files given")
@@ -497,45 +621,26 @@ def preprocess_many(
         raise InputError(f"workers must be a positive integer, got {workers!r}")
     params = preprocess_params(**kwargs)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     outs = [out_dir / f"{n}.npz" for n in names]
+    check_out_not_input(out_dir, *paths)
+    for out in outs:
+        check_out_not_input(out, *paths)
+    out_dir.mkdir(parents=True, exist_ok=True)
     jobs = []
     for p, out in zip(paths, outs):
-        v, f = _load_mesh(p)
-        v, f = check_mesh(v, f, str(p))
+        v, f = check_mesh(*_load_mesh(p), str(p))
         key = _key(v, f, params)
         if out.exists():
             try:
-                load_entry(out, key, SAMPLE_KEYS)
+                load_preprocessed(out, key)
                 continue
             except CacheError as exc:
                 warnings.warn(f"{exc}; rebuilding", CacheWarning, stacklevel=2)
         jobs.append((str(p), str(out), params))
     bar = tqdm(total=len(paths), initial=len(paths) - len(jobs), desc="preprocess", unit="shape",
                disable=not progress)
-    failures: list[str] = []
     try:
-        if workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                try:
-                    _worker(job)
-                except IfmatchError as exc:
-                    failures.append(f"{job[0]}: {exc}")
-                bar.update(1)
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            ctx = mp.get_context("spawn")  # no fork of a process that may hold torch / OpenMP threads
-            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx,
-                                     initializer=_worker_init) as pool:
-                futures = {pool.submit(_worker, job): job for job in jobs}
-                for fut in as_completed(futures):
-                    try:
-                        fut.result()
-                    except IfmatchError as exc:
-                        failures.append(f"{futures[fut][0]}: {exc}")
-                    bar.update(1)
+        failures = _run_jobs(jobs, workers, bar)
     finally:
         bar.close()
     if failures:
@@ -544,8 +649,6 @@ def preprocess_many(
 
 
 def _mesh_files(target: Path) -> list[Path]:
-    from ifmatch.data.io import MESH_SUFFIXES
-
     if target.is_dir():
         files = sorted(p for p in target.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
         if not files:
@@ -556,17 +659,39 @@ def _mesh_files(target: Path) -> list[Path]:
     return [target]
 
 
+def _cli_count(option: str, text: str | None) -> int | None:
+    """A count typed on the command line: an integer, also in scientific notation (``2e4``); None stays None."""
+    if text is None:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value == int(value)):
+        raise InputError(f"{option} must be a non-negative integer, got {text!r}")
+    return int(value)
+
+
 def _run_cli(args: argparse.Namespace) -> int:
     target = Path(args.mesh)
     files = _mesh_files(target)
+    check_out_not_input(args.out, target, *files)
     names = None
     if args.template:
         if len(files) != 1:
             raise InputError("preprocess --template takes one mesh file, not a folder")
         names = ["template"]
+    n_surface, n_volume = _cli_count("--n-surface", args.n_surface), _cli_count("--n-volume", args.n_volume)
+    for option, n in (("--n-surface", n_surface), ("--n-volume", n_volume)):
+        if n is not None:
+            _count(n, option)
     outs = preprocess_many(
         files, args.out, workers=args.workers, names=names, progress=not args.quiet,
-        n_surface=args.n_surface, n_volume=args.n_volume, seed=args.seed, sdf_method=args.sdf_method,
+        n_surface=n_surface, n_volume=n_volume, seed=check_seed(args.seed, "--seed"), sdf_method=args.sdf_method,
     )
     if not args.quiet:
         print(f"preprocessed {len(outs)} mesh(es) into {args.out}")
@@ -587,9 +712,9 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--template", action="store_true",
                    help="the input is the template mesh: write DIR/template.npz")
-    p.add_argument("--n-surface", type=int, default=None, metavar="N",
+    p.add_argument("--n-surface", default=None, metavar="N",
                    help=f"surface samples per shape (default {n_s} in this mode)")
-    p.add_argument("--n-volume", type=int, default=None, metavar="N",
+    p.add_argument("--n-volume", default=None, metavar="N",
                    help=f"volume samples per shape (default {n_v} in this mode)")
     p.add_argument("--seed", type=int, default=0, metavar="S")
     p.add_argument("--workers", type=int, default=2, metavar="W", help="parallel processes (default 2)")
