@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 
 import pytest
 
@@ -178,3 +179,28 @@ def test_section_validation_direct():
         TrainConfig(lr=0.0)
     with pytest.raises(InputError, match="infer.n_points"):
         InferConfig(n_points=0)
+
+
+def test_parse_value_is_strict_and_reads_lists():
+    from typing import Optional, Sequence
+
+    from ifmatch.config import parse_value
+
+    assert parse_value("a.b", "0.5", float) == 0.5 and parse_value("a.b", "none", Optional[int]) is None
+    assert parse_value("a.b", "[160,120]", Sequence[int]) == [160, 120]
+    assert parse_value("a.b", "1, 2.5", tuple[float, ...]) == [1.0, 2.5]
+    assert parse_value("a.b", "null", Sequence[int] | None) is None
+    for text, tp in [("abc", float), ("1.5", int), ("[1,]", Sequence[int]), ("[a]", Sequence[int]), ("inf", float)]:
+        with pytest.raises(InputError, match="a.b must be"):
+            parse_value("a.b", text, tp)
+
+
+def test_save_config_is_an_atomic_write(tmp_path, monkeypatch):
+    import ifmatch.config as config_module
+
+    calls = []
+    real = config_module.atomic_write
+    monkeypatch.setattr(config_module, "atomic_write", lambda p, w: calls.append(p) or real(p, w))
+    p = save_config(tmp_path / "c.json", get_preset("quick"))
+    assert calls == [p] and load_config(p) == get_preset("quick")
+    assert sorted(os.listdir(tmp_path)) == ["c.json"]
