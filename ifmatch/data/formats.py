@@ -400,8 +400,10 @@ def read_stl(data: bytes, where: str) -> RawGeometry:
         nums = re.findall(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)", data)
         if not nums:
             raise InputError(f"{where}: empty geometry (an ASCII STL without vertices)")
-        if len(nums) % 3:
-            raise InputError(f"{where}: truncated ASCII STL: {len(nums)} vertices is not a whole number of triangles")
+        n_facets = len(re.findall(rb"\bendfacet\b", data))
+        if len(nums) != 3 * n_facets or not re.search(rb"\bendsolid\b", data[-1024:]):
+            raise InputError(f"{where}: truncated ASCII STL: {len(nums)} vertices, {n_facets} complete facets"
+                             f"{'' if re.search(rb'endsolid', data[-1024:]) else ', no endsolid line'}")
         v = _numbers([list(t) for t in nums], "f8", where, "vertex coordinates").reshape(-1, 3)
         return {"vertices": v, "faces": np.arange(len(v), dtype=np.int64).reshape(-1, 3), "normals": None}
     if len(data) < 84:

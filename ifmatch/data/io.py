@@ -301,7 +301,8 @@ def _topology_flags(faces: np.ndarray) -> dict:
 def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
     """Whitespace (or comma) separated text: skip header lines, keep every numeric column of data rows.
 
-    Returns (rows, ncols): rows is (N, C) float64 with C = min columns over data rows.
+    Returns (rows, ncols): rows is (N, C) float64 with C = min columns over data rows. A header of one line
+    holding one integer (the point count that .pts files start with) must match the number of rows.
     """
     try:  # fast path: a plain numeric table
         with warnings.catch_warnings():
@@ -312,6 +313,7 @@ def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
     except ValueError:
         pass
     rows: list[list[float]] = []
+    header: list[str] = []
     started = False
     with open(path, encoding="utf-8", errors="replace") as fh:
         for lineno, line in enumerate(fh, 1):
@@ -328,11 +330,15 @@ def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
             if len(vals) < 3:
                 if started:
                     raise InputError(f"{path}: line {lineno} has fewer than 3 numeric columns: {formats.excerpt(s)}")
+                header.append(s)
                 continue  # header (a title, a point count, column names)
             started = True
             rows.append(vals)
     if not rows:
         raise InputError(f"{path}: empty geometry (no line with 3 numeric columns)")
+    if len(header) == 1 and header[0].isdigit() and int(header[0]) != len(rows):
+        raise InputError(f"{path}: {'truncated: ' if int(header[0]) > len(rows) else ''}the header declares "
+                         f"{int(header[0])} points, the file holds {len(rows)}")
     ncols = min(len(r) for r in rows)
     return np.array([r[:ncols] for r in rows], dtype=np.float64), ncols
 
