@@ -57,9 +57,13 @@ def test_same_arrays_as_trimesh(tmp_path, mesh, kind):
         data = m.export(file_type=enc.pop("file_type", ext), **enc)
         p.write_bytes(data if isinstance(data, bytes) else data.encode())
     ref = _trimesh_load(p)
+    ref_v, ref_f = np.asarray(ref.vertices), np.asarray(ref.faces)
+    if ext == "stl":  # a triangle soup: we weld it (exact duplicates, first-occurrence order)
+        ref_v, ref_f = formats.weld_exact(ref_v, ref_f)
+        assert len(ref_v) == len(m.vertices)
     raw = READERS[ext](p.read_bytes(), str(p))
-    np.testing.assert_array_equal(raw["vertices"], np.asarray(ref.vertices))
-    np.testing.assert_array_equal(raw["faces"], np.asarray(ref.faces))
+    np.testing.assert_array_equal(raw["vertices"], ref_v)
+    np.testing.assert_array_equal(raw["faces"], ref_f)
     assert raw["vertices"].dtype == np.float64 and raw["faces"].dtype == np.int64
 
 
@@ -146,7 +150,7 @@ def test_wrong_types_and_garbage():
     one_line(formats.read_obj, b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 x 3\n", "w", match="'x' is not an integer")
     one_line(formats.read_obj, b"v 0 0\n", "w", match="needs 3 coordinates")
     one_line(formats.read_stl, b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\n",
-             "w", match="whole number of triangles")
+             "w", match="truncated ASCII STL: 2 vertices, 0 complete facets, no endsolid line")
 
 
 def test_messages_of_the_issue_through_load_shape(tmp_path):

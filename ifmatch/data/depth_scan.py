@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+import trimesh
 
 from ..errors import InputError
 from .corrupt import Variant, _count, _positive, nearest_corner, unit_radius
@@ -167,6 +168,8 @@ def keypoint_visibility(
     -------
     (K,) bool
     """
+    if keypoints.ndim != 2 or keypoints.shape[1] != 3:
+        raise InputError(f"keypoints must be (K, 3), got shape {keypoints.shape}")
     forward, right, up = frame
     rel = keypoints - eye
     depth = rel @ forward
@@ -204,33 +207,26 @@ def depth_scan(
 
     Parameters
     ----------
-    vertices : (V, 3) float
-    faces : (F, 3) int
+    vertices, faces : (V, 3) float, (F, 3) int
     rng : numpy Generator or int seed
     distance, azimuth_deg, elevation_deg : float
         The viewpoint, see :func:`camera_frame` (distance in unit radii).
-    image_size : (width, height) int
-        Sensor resolution (one ray per pixel).
-    fov_y_deg : float
-        Vertical field of view (Kinect v1: 43 degrees).
-    noise_base, noise_quadratic : float
-        Depth noise std ``noise_base + noise_quadratic * z**2``, unit radii (0 and 0: no noise).
-    quantisation : float
-        Disparity step in inverse unit radii: the depth step at ``z = 1``, growing as ``z**2`` (0: none).
+    image_size, fov_y_deg : (width, height) int, float
+        Sensor resolution (one ray per pixel) and vertical field of view (Kinect v1: 43 degrees).
+    noise_base, noise_quadratic, quantisation : float
+        Depth noise std ``noise_base + noise_quadratic * z**2`` (unit radii) and disparity step (inverse unit
+        radii: the depth step at ``z = 1``, growing as ``z**2``); zeros turn them off.
     max_incidence_deg : float
         Drop grazing hits whose ray meets the surface further than this from the normal.
-    keypoints : (K, 3) float, optional
-        Passed through; ``keypoints_visible`` says which the camera sees (:func:`keypoint_visibility`).
-    keypoint_tolerance : float
-        Unit radii.
+    keypoints, keypoint_tolerance : (K, 3) float or None, float
+        Passed through; ``keypoints_visible`` says which the camera sees (:func:`keypoint_visibility`,
+        tolerance in unit radii).
 
     Returns
     -------
     Variant
         Point cloud; ``gt`` = nearest corner of the hit triangle; ``params["eye"]`` the camera centre.
     """
-    import trimesh
-
     V, F = check_mesh(vertices, faces, "depth_scan")
     rng = as_generator(rng)
     W, H = (_count("image_size", s) for s in image_size)
@@ -245,18 +241,13 @@ def depth_scan(
     loc, ray_dirs, tri = first_hits(mesh, eye, pixel_rays(fwd, right, up, W, H, fov), max_incidence_deg)
     gt = nearest_corner(V, F, tri.astype(np.int64), loc)
     pts = sensor_points(loc, ray_dirs, eye, fwd, r, rng, noise_base, noise_quadratic, quantisation)
-    kp = kv = None
-    if keypoints is not None:
-        kp = np.asarray(keypoints, dtype=np.float64)
-        if kp.ndim != 2 or kp.shape[1] != 3:
-            raise InputError(f"keypoints must be (K, 3), got shape {kp.shape}")
-        tan = np.tan(np.radians(fov) / 2.0)
-        kv = keypoint_visibility(kp, mesh, eye, (fwd, right, up), (tan * W / H, tan), keypoint_tolerance * r)
-    params = {
-        "distance": float(distance), "azimuth_deg": float(azimuth_deg), "elevation_deg": float(elevation_deg),
-        "image_size": [W, H], "fov_y_deg": fov, "noise_base": float(noise_base),
-        "noise_quadratic": float(noise_quadratic), "quantisation": float(quantisation),
-        "max_incidence_deg": float(max_incidence_deg), "keypoint_tolerance": float(keypoint_tolerance),
-        "eye": eye.tolist(),
-    }
+    tan = np.tan(np.radians(fov) / 2.0)
+    kp = None if keypoints is None else np.asarray(keypoints, dtype=np.float64)
+    kv = None if kp is None else keypoint_visibility(kp, mesh, eye, (fwd, right, up), (tan * W / H, tan),
+                                                     keypoint_tolerance * r)
+    params = {"distance": float(distance), "azimuth_deg": float(azimuth_deg), "elevation_deg": float(elevation_deg),
+              "image_size": [W, H], "fov_y_deg": fov, "noise_base": float(noise_base),
+              "noise_quadratic": float(noise_quadratic), "quantisation": float(quantisation),
+              "max_incidence_deg": float(max_incidence_deg), "keypoint_tolerance": float(keypoint_tolerance),
+              "eye": eye.tolist()}  # this order is kept in variants.json
     return Variant(pts, None, gt, "depth_scan", params, keypoints=kp, keypoints_visible=kv)

@@ -1,4 +1,4 @@
-"""Strict readers of the mesh and cloud file formats: .ply (ASCII and binary), .off, .obj, .stl and .npy headers.
+"""Strict readers of the mesh and cloud file formats: .ply (ASCII and binary), .off, .obj, .stl, .xyz/.pts, .npy.
 
 Each reader takes the file's bytes and returns raw arrays (``vertices`` (N, 3) float64, ``faces`` (F, 3) int64 or
 None, ``normals`` (N, 3) float64 or None) in file order; :func:`ifmatch.data.io.load_shape` then validates
@@ -18,13 +18,16 @@ from __future__ import annotations
 
 import re
 import struct
+import warnings
+from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 
 from ifmatch.errors import InputError
 
-__all__ = ["RawGeometry", "read_ply", "read_off", "read_obj", "read_stl", "npy_header", "excerpt", "reason"]
+__all__ = ["RawGeometry", "read_ply", "read_off", "read_obj", "read_stl", "read_text_points", "read_npy_cloud",
+           "weld_exact", "npy_header", "excerpt", "reason"]
 
 RawGeometry = dict  # {"vertices": (N, 3) float64, "faces": (F, 3) int64 | None, "normals": (N, 3) float64 | None}
 
@@ -384,17 +387,32 @@ def read_obj(data: bytes, where: str) -> RawGeometry:
 # ----------------------------------------------------------------------------------------------------------
 # STL
 # ----------------------------------------------------------------------------------------------------------
+def weld_exact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge exactly equal vertices, keeping the order of first occurrence (for STL triangle soups)."""
+    _, first, inv = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # unique rows sorted by first occurrence
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return vertices[first[order]], rank[inv.reshape(-1)][faces]
+
+
 _STL_RECORD = np.dtype([("normal", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 
 
+def _soup(v: np.ndarray) -> RawGeometry:
+    if len(v) == 0:
+        return {"vertices": v, "faces": None, "normals": None}
+    vertices, faces = weld_exact(v, np.arange(len(v), dtype=np.int64).reshape(-1, 3))
+    return {"vertices": vertices, "faces": faces, "normals": None}
+
+
 def read_stl(data: bytes, where: str) -> RawGeometry:
-    """Read a binary or ASCII STL as a triangle soup: (3T, 3) vertices, faces ``arange(3T).reshape(T, 3)``."""
+    """Read a binary or ASCII STL: its triangle soup welded (exact duplicates merged, first-occurrence order)."""
     if len(data) >= 84:
         n = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0])
         if len(data) == 84 + 50 * n:
             rec = np.frombuffer(data, dtype=_STL_RECORD, count=n, offset=84)
-            v = rec["v"].reshape(-1, 3).astype(np.float64)
-            return {"vertices": v, "faces": np.arange(len(v), dtype=np.int64).reshape(-1, 3), "normals": None}
+            return _soup(rec["v"].reshape(-1, 3).astype(np.float64))
     head = data[:512].lstrip().lower()
     if head.startswith(b"solid") and (b"facet" in data[:4096].lower() or len(data) < 4096):
         nums = re.findall(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)", data)
@@ -404,8 +422,7 @@ def read_stl(data: bytes, where: str) -> RawGeometry:
         if len(nums) != 3 * n_facets or not re.search(rb"\bendsolid\b", data[-1024:]):
             raise InputError(f"{where}: truncated ASCII STL: {len(nums)} vertices, {n_facets} complete facets"
                              f"{'' if re.search(rb'endsolid', data[-1024:]) else ', no endsolid line'}")
-        v = _numbers([list(t) for t in nums], "f8", where, "vertex coordinates").reshape(-1, 3)
-        return {"vertices": v, "faces": np.arange(len(v), dtype=np.int64).reshape(-1, 3), "normals": None}
+        return _soup(_numbers([list(t) for t in nums], "f8", where, "vertex coordinates").reshape(-1, 3))
     if len(data) < 84:
         raise InputError(f"{where}: not an STL file ({len(data)} bytes, no 'solid' header)")
     raise InputError(f"{where}: truncated or corrupt binary STL: the header declares {n} triangles "
@@ -413,7 +430,55 @@ def read_stl(data: bytes, where: str) -> RawGeometry:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# .npy headers (clouds, cache entries)
+# Text clouds (.xyz, .pts)
+# ----------------------------------------------------------------------------------------------------------
+def read_text_points(path: Path) -> tuple[np.ndarray, int]:
+    """Read a text cloud (.xyz, .pts): whitespace (or comma) separated, header lines skipped.
+
+    Returns (rows, ncols): rows is (N, C) float64 with C = min columns over data rows. A header of one line
+    holding one integer (the point count that .pts files start with) must match the number of rows.
+    """
+    try:  # fast path: a plain numeric table
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loadtxt warns on an empty file
+            data = np.loadtxt(path, dtype=np.float64, comments=("#", "//"), ndmin=2)
+        if data.size and data.shape[1] >= 3:
+            return data, int(data.shape[1])
+    except ValueError:
+        pass
+    rows: list[list[float]] = []
+    header: list[str] = []
+    started = False
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for lineno, line in enumerate(fh, 1):
+            s = line.strip()
+            if not s or s.startswith(("#", "//")):
+                continue
+            toks = s.replace(",", " ").split()
+            vals: list[float] = []
+            for t in toks:
+                try:
+                    vals.append(float(t))
+                except ValueError:
+                    break
+            if len(vals) < 3:
+                if started:
+                    raise InputError(f"{path}: line {lineno} has fewer than 3 numeric columns: {excerpt(s)}")
+                header.append(s)
+                continue  # header (a title, a point count, column names)
+            started = True
+            rows.append(vals)
+    if not rows:
+        raise InputError(f"{path}: empty geometry (no line with 3 numeric columns)")
+    if len(header) == 1 and header[0].isdigit() and int(header[0]) != len(rows):
+        raise InputError(f"{path}: {'truncated: ' if int(header[0]) > len(rows) else ''}the header declares "
+                         f"{int(header[0])} points, the file holds {len(rows)}")
+    ncols = min(len(r) for r in rows)
+    return np.array([r[:ncols] for r in rows], dtype=np.float64), ncols
+
+
+# ----------------------------------------------------------------------------------------------------------
+# .npy (clouds, and the members of cache entries)
 # ----------------------------------------------------------------------------------------------------------
 def npy_header(fp: BinaryIO, size: int, where: str) -> tuple[tuple[int, ...], np.dtype]:
     """Read and check the header of a ``.npy`` stream of ``size`` bytes: its shape and dtype.
@@ -447,3 +512,23 @@ def npy_header(fp: BinaryIO, size: int, where: str) -> tuple[tuple[int, ...], np
         raise InputError(f"{where}: {'truncated' if need > have else 'corrupt'} .npy data: the header declares "
                          f"shape {tuple(shape)} ({need} bytes), {have} bytes follow it")
     return tuple(int(d) for d in shape), dtype
+
+
+def read_npy_cloud(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points (N, 3) and normals (N, 3) or None of a .npy cloud; the header is checked before any allocation."""
+    try:
+        with open(p, "rb") as fh:
+            shape, dtype = npy_header(fh, p.stat().st_size, str(p))
+    except InputError as exc:
+        raise InputError(f"{p}: cannot read .npy file ({str(exc).removeprefix(f'{p}: ')})") from None
+    if not shape or 0 in shape:
+        raise InputError(f"{p}: empty geometry (no points)")
+    if len(shape) != 2 or shape[1] not in (3, 6):
+        raise InputError(f"{p}: a .npy cloud must have shape (N, 3) or (N, 6), got {shape}")
+    if dtype.kind not in "iuf":
+        raise InputError(f"{p}: .npy cloud is not real numbers (dtype {dtype})")
+    try:
+        arr = np.load(p, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - numpy raises many types on a broken file
+        raise InputError(f"{p}: cannot read .npy file ({reason(exc)})") from None
+    return arr[:, :3], (arr[:, 3:6] if arr.shape[1] == 6 else None)

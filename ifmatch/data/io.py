@@ -298,95 +298,19 @@ def _topology_flags(faces: np.ndarray) -> dict:
 # ----------------------------------------------------------------------------------------------------------
 # Loading
 # ----------------------------------------------------------------------------------------------------------
-def _parse_text_points(path: Path) -> tuple[np.ndarray, int]:
-    """Whitespace (or comma) separated text: skip header lines, keep every numeric column of data rows.
-
-    Returns (rows, ncols): rows is (N, C) float64 with C = min columns over data rows. A header of one line
-    holding one integer (the point count that .pts files start with) must match the number of rows.
-    """
-    try:  # fast path: a plain numeric table
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # loadtxt warns on an empty file
-            data = np.loadtxt(path, dtype=np.float64, comments=("#", "//"), ndmin=2)
-        if data.size and data.shape[1] >= 3:
-            return data, int(data.shape[1])
-    except ValueError:
-        pass
-    rows: list[list[float]] = []
-    header: list[str] = []
-    started = False
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, 1):
-            s = line.strip()
-            if not s or s.startswith(("#", "//")):
-                continue
-            toks = s.replace(",", " ").split()
-            vals: list[float] = []
-            for t in toks:
-                try:
-                    vals.append(float(t))
-                except ValueError:
-                    break
-            if len(vals) < 3:
-                if started:
-                    raise InputError(f"{path}: line {lineno} has fewer than 3 numeric columns: {formats.excerpt(s)}")
-                header.append(s)
-                continue  # header (a title, a point count, column names)
-            started = True
-            rows.append(vals)
-    if not rows:
-        raise InputError(f"{path}: empty geometry (no line with 3 numeric columns)")
-    if len(header) == 1 and header[0].isdigit() and int(header[0]) != len(rows):
-        raise InputError(f"{path}: {'truncated: ' if int(header[0]) > len(rows) else ''}the header declares "
-                         f"{int(header[0])} points, the file holds {len(rows)}")
-    ncols = min(len(r) for r in rows)
-    return np.array([r[:ncols] for r in rows], dtype=np.float64), ncols
-
-
-def _weld_exact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge exactly equal vertices, keeping the order of first occurrence (for STL triangle soups)."""
-    _, first, inv = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)  # unique rows sorted by first occurrence
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return vertices[first[order]], rank[inv.reshape(-1)][faces]
-
-
-def _load_npy(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    """Points (N, 3) and normals (N, 3) or None of a .npy cloud; the header is checked before any allocation."""
-    try:
-        with open(p, "rb") as fh:
-            shape, dtype = formats.npy_header(fh, p.stat().st_size, str(p))
-    except InputError as exc:
-        raise InputError(f"{p}: cannot read .npy file ({str(exc).removeprefix(f'{p}: ')})") from None
-    if not shape or 0 in shape:
-        raise InputError(f"{p}: empty geometry (no points)")
-    if len(shape) != 2 or shape[1] not in (3, 6):
-        raise InputError(f"{p}: a .npy cloud must have shape (N, 3) or (N, 6), got {shape}")
-    if dtype.kind not in "iuf":
-        raise InputError(f"{p}: .npy cloud is not real numbers (dtype {dtype})")
-    try:
-        arr = np.load(p, allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001 - numpy raises many types on a broken file
-        raise InputError(f"{p}: cannot read .npy file ({formats.reason(exc)})") from None
-    return arr[:, :3], (arr[:, 3:6] if arr.shape[1] == 6 else None)
-
-
 _READERS = {".ply": formats.read_ply, ".off": formats.read_off, ".obj": formats.read_obj, ".stl": formats.read_stl}
 
 
 def _read_raw(p: Path, suffix: str) -> tuple[Any, Any, Any]:
     """(vertices, faces or None, normals or None) as the file holds them, before validation."""
     if suffix in (".xyz", ".pts"):
-        data, ncols = _parse_text_points(p)
+        data, ncols = formats.read_text_points(p)
         return data[:, :3], None, (data[:, 3:6] if suffix == ".xyz" and ncols == 6 else None)
     if suffix == ".npy":
-        vertices, normals = _load_npy(p)
+        vertices, normals = formats.read_npy_cloud(p)
         return vertices, None, normals
     raw = _READERS[suffix](p.read_bytes(), str(p))
     vertices, faces = raw["vertices"], raw["faces"]
-    if suffix == ".stl" and faces is not None and len(faces):
-        vertices, faces = _weld_exact(vertices, faces)
     if len(vertices) == 0:
         raise InputError(f"{p}: empty geometry (no vertices)")
     return vertices, faces, raw["normals"]
