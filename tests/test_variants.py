@@ -250,7 +250,7 @@ def test_out_equal_to_an_input_refused(tmp_path, humans_dir):
 
 def test_cli_one_line_errors(tmp_path, humans_dir, capsys):
     for argv, match in [(["--set", "clutter.fraction=abc"], "clutter.fraction must be a finite float"),
-                        (["--seed", "-1"], "seed must be a non-negative integer"),
+                        (["--seed", "-1"], "--seed must be a non-negative integer, got -1"),
                         (["--out", str(humans_dir)], "is also an input")]:
         out = ["--out", str(tmp_path / "v")] if "--out" not in argv else []
         rc = cli_main(["data", "variants", "--data", str(humans_dir), "--variants", "clutter", *out, *argv])

@@ -179,9 +179,11 @@ def _ply_binary_rows(e: dict, data: bytes, off: int, order: str, where: str) -> 
                     continue
                 k = count.unpack_from(data, off)[0]
                 off += count.size
-                if k < 0 or off + k * item.size > len(data):
-                    raise InputError(f"{where}: truncated or corrupt PLY: {e['name']} row {i} of {e['count']} "
-                                     f"declares {k} items")
+                if k < 0 or k > 64 and off + k * item.size > len(data):
+                    raise InputError(f"{where}: corrupt PLY: {e['name']} row {i} declares {k} items")
+                if off + k * item.size > len(data):
+                    raise InputError(f"{where}: truncated PLY: the header declares {e['count']} {e['name']} rows, "
+                                     f"the file ends in row {i}")
                 out[name].append(list(struct.unpack_from(f"{order}{k}{item.format[-1]}", data, off)))
                 off += k * item.size
     except struct.error:
@@ -495,6 +497,9 @@ def npy_header(fp: BinaryIO, size: int, where: str) -> tuple[tuple[int, ...], np
     from numpy.lib import format as npf
 
     start = fp.tell()
+    if fp.read(4) == b"PK\x03\x04":
+        raise InputError(f"{where}: holds a .npz (zip) archive, not a .npy array")
+    fp.seek(start)
     try:
         version = npf.read_magic(fp)
         reader = npf.read_array_header_1_0 if version == (1, 0) else npf.read_array_header_2_0

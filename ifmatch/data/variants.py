@@ -308,7 +308,8 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
 def _cli(args: argparse.Namespace) -> int:
     names = None if not args.variants else [s.strip() for s in args.variants.split(",") if s.strip()]
     overrides = parse_overrides(args.set or [])
-    entries = make_variants(args.data, args.out, args.seed, variants=names, split=args.split, **overrides)
+    seed = check_seed(args.seed, "--seed")
+    entries = make_variants(args.data, args.out, seed, variants=names, split=args.split, **overrides)
     print(f"wrote {len(entries)} variant files to {args.out} (index: {Path(args.out) / 'variants.json'})")
     return 0
 
