@@ -16,6 +16,7 @@ from ifmatch.data.datasets import (
     load_shared_topology,
     load_shrec19,
     load_vts,
+    shrec19_gt_files,
     shrec19_pairs,
 )
 from ifmatch.errors import InputError
@@ -51,7 +52,7 @@ def test_faust_registrations(tmp_path, layout):
     assert load_faust_registrations(tmp_path, split="test").names == ["tr_reg_080", "tr_reg_099"]
     r = ds["tr_reg_080"]
     assert not r.is_loaded
-    np.testing.assert_array_equal(r.vertex_to_template, np.arange(42))
+    np.testing.assert_array_equal(r.template_vertices, np.arange(42))
     s = r.shape  # lazy load
     assert r.is_loaded and s.name == "tr_reg_080" and s.vertices.shape == (42, 3)
     np.testing.assert_allclose(s.vertices, _sphere(0)[0])
@@ -75,12 +76,14 @@ def test_faust_errors(tmp_path):
 
 # ------------------------------------------------------------------ FAUST_r / SCAPE_r
 def _write_remeshed(root, names, shapes_dir="shapes", corr_dir="correspondences", n_template=100):
+    """Meshes of 42 vertices and .vts files of one line per template point (n_template), each the 1-based
+    index of the mesh vertex at that template point (the layout of the remeshed FAUST_r / SCAPE_r)."""
     rng = np.random.default_rng(0)
     gts = {}
     for k, n in enumerate(names):
         v, f = _sphere(k)
         save_mesh(root / shapes_dir / f"{n}.off", v, f)
-        gt0 = rng.integers(0, n_template, size=len(v))
+        gt0 = rng.integers(0, len(v), size=n_template)
         gts[n] = gt0
         (root / corr_dir).mkdir(parents=True, exist_ok=True)
         (root / corr_dir / f"{n}.vts").write_text("".join(f"{i + 1}\n" for i in gt0))  # 1-based on disk
@@ -94,8 +97,8 @@ def test_faust_r(tmp_path):
     assert ds.names == names
     assert [r.split for r in ds] == ["train", "train", "test", "test"]
     for r in ds:
-        np.testing.assert_array_equal(r.vertex_to_template, gts[r.name])  # converted to 0-based
-        assert r.vertex_to_template.dtype == np.int64
+        np.testing.assert_array_equal(r.template_vertices, gts[r.name])  # converted to 0-based
+        assert r.template_vertices.dtype == np.int64 and len(r.template_vertices) == 100  # one per template point
     assert ds[2].shape.vertices.shape == (42, 3)
     assert load_remeshed(tmp_path, "faust_r", split="test").names == ["tr_reg_080", "tr_reg_099"]
 
@@ -106,7 +109,7 @@ def test_scape_r_alternative_folders_and_split(tmp_path):
     ds = load_remeshed(tmp_path, "scape_r")
     assert ds.names == names
     assert [r.split for r in ds] == ["train", "train", "test", "test"]
-    np.testing.assert_array_equal(ds["mesh070"].vertex_to_template, gts["mesh070"])
+    np.testing.assert_array_equal(ds["mesh070"].template_vertices, gts["mesh070"])
 
 
 def test_remeshed_natural_order(tmp_path):
@@ -137,12 +140,17 @@ def test_remeshed_errors(tmp_path):
     with pytest.raises(InputError) as ei:
         load_remeshed(tmp_path, "faust_r")
     assert "1-based" in _one_line(ei)
-    # a .vts whose length does not match its mesh: reported when the mesh is loaded
+    # a .vts of another length than the others: one line per template vertex in every file
     (tmp_path / "correspondences" / "tr_reg_002.vts").write_text("1\n2\n")
+    with pytest.raises(InputError) as ei:
+        load_remeshed(tmp_path, "faust_r")
+    assert "tr_reg_002.vts has 2 lines" in _one_line(ei)
+    # a .vts naming a vertex past its mesh: reported when the mesh is loaded
+    (tmp_path / "correspondences" / "tr_reg_002.vts").write_text("43\n" * 100)
     ds = load_remeshed(tmp_path, "faust_r")
     with pytest.raises(InputError) as ei:
         ds["tr_reg_002"].shape
-    assert "42 vertices" in _one_line(ei)
+    assert "42 vertices" in _one_line(ei) and "vertex 43" in str(ei.value)
 
 
 def test_load_vts_formats(tmp_path):
@@ -185,7 +193,7 @@ def test_shrec19_official_layout(tmp_path):
     shapes, pairs, gts = _write_shrec(tmp_path)
     ds = load_shrec19(tmp_path)
     assert ds.names == ["1", "2", "3", "40"]  # numeric, not lexicographic
-    assert all(r.split == "test" and r.vertex_to_template is None for r in ds)
+    assert all(r.split == "test" and r.template_vertices is None for r in ds)
     assert ds["2"].shape.vertices.shape == (162, 3)
     ps = shrec19_pairs(tmp_path)
     assert [(p.source, p.target) for p in ps] == [(str(a), str(b)) for a, b in pairs]  # pair-list order
@@ -238,6 +246,17 @@ def test_shrec19_errors(tmp_path):
     np.testing.assert_array_equal(load_pair_map(gt, one_based=False), [0, 5])
 
 
+def test_shrec19_pairs_given_and_gt_files(tmp_path):
+    _write_shrec(tmp_path, mesh_dir="models", gt_dir="groundtruth")
+    gt_dir, files = shrec19_gt_files(tmp_path)
+    assert gt_dir == tmp_path / "groundtruth" and set(files) == {("1", "2"), ("2", "3"), ("3", "1"), ("1", "40")}
+    ps = shrec19_pairs(tmp_path, pairs=[("3", "1"), ("01", "2")])  # the given order; numbers normalised
+    assert [(p.source, p.target) for p in ps] == [("3", "1"), ("1", "2")]
+    with pytest.raises(InputError) as ei:
+        shrec19_pairs(tmp_path, pairs=[("2", "1")])
+    assert "2_1" in _one_line(ei) and "no ground-truth file" in str(ei.value)
+
+
 def test_shrec19_no_gt_folder(tmp_path):
     save_mesh(tmp_path / "1.off", *_sphere(0))
     with pytest.raises(InputError) as ei:
@@ -257,7 +276,7 @@ def test_shared_topology(tmp_path):
     assert [r.split for r in ds] == ["train", "train", "", "test"]
     assert all(r.is_loaded for r in ds)
     for r in ds:
-        np.testing.assert_array_equal(r.vertex_to_template, np.arange(42))
+        np.testing.assert_array_equal(r.template_vertices, np.arange(42))
     assert ds.subset("train").names == ["cat_2", "cat_10"]
     np.testing.assert_array_equal(ds["dog_1"].shape.faces, _sphere(0)[1])
 

@@ -5,22 +5,25 @@ one-line :class:`~ifmatch.errors.InputError` when it is not what the loader expe
 lazily (on first access of ``record.shape``); the small ground-truth files are read eagerly so a malformed
 data set fails at once.
 
-Ground truth is stored per shape as ``vertex_to_template``: for each vertex of the shape, the index of the
-corresponding vertex of the reference (template) topology. Two shapes ``a`` and ``b`` of one data set then
-correspond through the template: vertex ``i`` of ``a`` and vertex ``j`` of ``b`` match when
-``a.vertex_to_template[i] == b.vertex_to_template[j]``.
+Ground truth is stored per shape as ``template_vertices``: for each point ``t`` of the reference (template)
+topology, the index of the shape's vertex that corresponds to it. Two shapes ``a`` and ``b`` of one data set
+then correspond through the template: vertex ``a.template_vertices[t]`` of ``a`` matches vertex
+``b.template_vertices[t]`` of ``b``, for every template point ``t`` (the usual evaluation of the remeshed
+benchmarks scores a map at exactly these points). Shapes that share one topology have
+``template_vertices = arange(N)``.
 
 Supported layouts
 -----------------
 FAUST registrations (:func:`load_faust_registrations`)
     ``root/training/registrations/tr_reg_XXX.ply`` (the official archive) or the files directly in ``root``.
-    All registrations share one topology (6890 vertices), so ``vertex_to_template = arange(N)``.
+    All registrations share one topology (6890 vertices), so ``template_vertices = arange(N)``.
     Standard split: shapes 0-79 train, 80-99 test.
 FAUST_r / SCAPE_r remeshed (:func:`load_remeshed`)
-    ``.off`` meshes in ``root/shapes`` (or ``root/off``) and, for each mesh, a ``.vts`` file of the same
-    stem in ``root/correspondences`` (or ``root/corres``): one **1-based** index per line into the
-    vertices of the original template (FAUST: the 6890-vertex registration topology; SCAPE: the
-    12500-vertex SCAPE topology), converted to 0-based here. Splits by the number in the file name:
+    ``.off`` meshes in ``root/shapes`` (or ``root/off``, ``root/off_2``) and, for each mesh, a ``.vts`` file
+    of the same stem in ``root/correspondences`` (or ``root/corres``): line ``t`` holds the **1-based**
+    index of the mesh vertex that corresponds to vertex ``t`` of the original template (FAUST: the
+    6890-vertex registration topology; SCAPE: the 12500-vertex SCAPE topology), so every ``.vts`` of a data
+    set has the same length; converted to 0-based here. Splits by the number in the file name:
     FAUST_r 0-79 train / 80-99 test; SCAPE_r 0-50 train / 51-70 test (the usual protocol of the
     remeshed benchmarks, e.g. GeomFmaps and its successors).
 SHREC'19 connectivity track (:func:`load_shrec19`, :func:`shrec19_pairs`, :func:`load_pair_map`)
@@ -37,7 +40,7 @@ SHREC'19 connectivity track (:func:`load_shrec19`, :func:`shrec19_pairs`, :func:
     (:data:`SHREC19_PARTIAL`); many papers leave its pairs out (``exclude=SHREC19_PARTIAL``).
 Shared topology, SMAL style (:func:`load_shared_topology`)
     Any folder of meshes with identical face arrays (e.g. samples of the SMAL model);
-    ``vertex_to_template = arange(N)``. Optional ``train.txt`` / ``test.txt`` (one name per line) set
+    ``template_vertices = arange(N)``. Optional ``train.txt`` / ``test.txt`` (one name per line) set
     the splits.
 """
 
@@ -66,6 +69,7 @@ __all__ = [
     "load_vts",
     "load_shrec19",
     "shrec19_pairs",
+    "shrec19_gt_files",
     "load_pair_map",
     "load_shared_topology",
 ]
@@ -98,18 +102,18 @@ class ShapeRecord:
         Unique within its data set (usually the file stem).
     path : Path
         The mesh file.
-    vertex_to_template : (N,) int64 array or None
-        For each vertex of the shape, the index of its template (reference) vertex: the ground truth.
-        None when the data set has no per-shape ground truth (SHREC'19: ground truth is per pair).
+    template_vertices : (T,) int64 array or None
+        For each template (reference) point, the index of the shape's vertex that corresponds to it: the
+        ground truth. None when the data set has no per-shape ground truth (SHREC'19: it is per pair).
     split : str
         ``"train"``, ``"test"`` or ``""`` (no split).
     shape : Shape
-        The mesh, loaded from ``path`` on first access (and checked against ``vertex_to_template``).
+        The mesh, loaded from ``path`` on first access (and checked against ``template_vertices``).
     """
 
     name: str
     path: Path
-    vertex_to_template: np.ndarray | None = None
+    template_vertices: np.ndarray | None = None
     split: str = ""
     _shape: Shape | None = field(default=None, repr=False, compare=False)
 
@@ -117,13 +121,13 @@ class ShapeRecord:
         self.path = Path(self.path)
         if self.split not in ("train", "test", ""):
             raise InputError(f"record {self.name!r}: split must be 'train', 'test' or '', got {self.split!r}")
-        if self.vertex_to_template is not None:
-            v2t = np.asarray(self.vertex_to_template)
-            if v2t.ndim != 1 or not np.issubdtype(v2t.dtype, np.integer):
-                raise InputError(f"record {self.name!r}: vertex_to_template must be a 1-D integer array")
-            if v2t.size and v2t.min() < 0:
-                raise InputError(f"record {self.name!r}: vertex_to_template has negative entries")
-            self.vertex_to_template = v2t.astype(np.int64)
+        if self.template_vertices is not None:
+            tv = np.asarray(self.template_vertices)
+            if tv.ndim != 1 or not np.issubdtype(tv.dtype, np.integer):
+                raise InputError(f"record {self.name!r}: template_vertices must be a 1-D integer array")
+            if tv.size and tv.min() < 0:
+                raise InputError(f"record {self.name!r}: template_vertices has negative entries")
+            self.template_vertices = tv.astype(np.int64)
         if self._shape is not None:
             self._check(self._shape)
 
@@ -147,9 +151,10 @@ class ShapeRecord:
         self._shape = None
 
     def _check(self, s: Shape) -> None:
-        if self.vertex_to_template is not None and len(self.vertex_to_template) != s.n_vertices:
-            raise InputError(f"{self.path}: mesh has {s.n_vertices} vertices but its ground truth has "
-                             f"{len(self.vertex_to_template)} entries")
+        tv = self.template_vertices
+        if tv is not None and tv.size and tv.max() >= s.n_vertices:
+            raise InputError(f"{self.path}: mesh has {s.n_vertices} vertices but its ground truth names vertex "
+                             f"{int(tv.max()) + 1} (1-based)")
 
 
 @dataclass
@@ -307,7 +312,7 @@ def load_faust_registrations(root: str | Path, split: str = "all") -> Dataset:
     Returns
     -------
     Dataset
-        Records named ``tr_reg_XXX`` in numeric order; ``vertex_to_template = arange(N)`` with N read from
+        Records named ``tr_reg_XXX`` in numeric order; ``template_vertices = arange(N)`` with N read from
         the PLY header (shared topology), checked again when a mesh is loaded.
 
     Raises
@@ -349,7 +354,7 @@ def load_remeshed(root: str | Path, name: str, split: str = "all") -> Dataset:
     Parameters
     ----------
     root : path
-        Folder with ``shapes/`` (or ``off/``) and ``correspondences/`` (or ``corres/``).
+        Folder with ``shapes/`` (or ``off/``, ``off_2/``) and ``correspondences/`` (or ``corres/``).
     name : {"faust_r", "scape_r"}
         Case-insensitive; selects the split (see :data:`REMESHED_SPLITS`).
     split : {"all", "train", "test"}
@@ -357,14 +362,14 @@ def load_remeshed(root: str | Path, name: str, split: str = "all") -> Dataset:
     Returns
     -------
     Dataset
-        Records in natural name order; ``vertex_to_template`` from each ``.vts`` (0-based); the split is
+        Records in natural name order; ``template_vertices`` from each ``.vts`` (0-based); the split is
         decided by the last number in the file name (FAUST_r: < 80 train; SCAPE_r: < 51 train).
 
     Raises
     ------
     InputError
-        Unknown ``name``, missing folders, a mesh without ``.vts`` file, a malformed ``.vts``, a file name
-        without a number.
+        Unknown ``name``, missing folders, a mesh without ``.vts`` file, a malformed ``.vts``, ``.vts`` files
+        of different lengths, a file name without a number.
     """
     key = str(name).lower()
     if key not in REMESHED_SPLITS:
@@ -373,12 +378,12 @@ def load_remeshed(root: str | Path, name: str, split: str = "all") -> Dataset:
     root = _check_root(root, key)
     shapes_dir = None
     for ext in _MESH_EXTS:
-        shapes_dir = _first_dir(root, ["shapes", "off"], f"*{ext}")
+        shapes_dir = _first_dir(root, ["shapes", "off", "off_2"], f"*{ext}")
         if shapes_dir is not None:
             mesh_ext = ext
             break
     if shapes_dir is None:
-        raise InputError(f"{root}: no meshes in shapes/ or off/ (expected .off files)")
+        raise InputError(f"{root}: no meshes in shapes/, off/ or off_2/ (expected .off files)")
     corr_dir = _first_dir(root, ["correspondences", "corres"], "*.vts")
     if corr_dir is None:
         raise InputError(f"{root}: no .vts files in correspondences/ or corres/")
@@ -392,6 +397,12 @@ def load_remeshed(root: str | Path, name: str, split: str = "all") -> Dataset:
         if not vts.is_file():
             raise InputError(f"{p}: no correspondence file {vts.name} in {corr_dir}")
         records.append(ShapeRecord(p.stem, p, load_vts(vts), "train" if int(nums[-1]) < n_train else "test"))
+    lengths = {len(r.template_vertices) for r in records}
+    if len(lengths) > 1:
+        odd = next(r for r in records if len(r.template_vertices) != len(records[0].template_vertices))
+        raise InputError(f"{corr_dir}: {odd.name}.vts has {len(odd.template_vertices)} lines but "
+                         f"{records[0].name}.vts {len(records[0].template_vertices)} (one line per template "
+                         "vertex in every file)")
     return Dataset(key, root, records).subset(split)
 
 
@@ -430,7 +441,7 @@ def load_shrec19(root: str | Path) -> Dataset:
     Returns
     -------
     Dataset
-        Records named ``"1"``, ``"2"``, ... in numeric order, ``split="test"``, ``vertex_to_template=None``
+        Records named ``"1"``, ``"2"``, ... in numeric order, ``split="test"``, ``template_vertices=None``
         (ground truth is per pair: :func:`shrec19_pairs`, :func:`load_pair_map`).
     """
     root = _check_root(root, "SHREC'19")
@@ -438,7 +449,43 @@ def load_shrec19(root: str | Path) -> Dataset:
     return Dataset("shrec19", root, [ShapeRecord(n, p, None, "test") for n, p in meshes.items()])
 
 
-def shrec19_pairs(root: str | Path, *, exclude: Iterable[str] = ()) -> list[PairRecord]:
+def shrec19_gt_files(root: str | Path) -> tuple[Path, dict[tuple[str, str], Path]]:
+    """The SHREC'19 ground-truth folder and its pair files ``(source, target) -> x_y.txt`` (or ``.map``).
+
+    Raises
+    ------
+    InputError
+        No folder of :data:`_SHREC_GT_DIRS` (nor the root) holds an ``x_y.txt`` / ``x_y.map`` file.
+    """
+    root = _check_root(root, "SHREC'19")
+    for c in _SHREC_GT_DIRS:
+        d = root / c if c else root
+        if d.is_dir() and any(_PAIR_RE.match(p.name) for p in d.iterdir()):
+            files: dict[tuple[str, str], Path] = {}
+            for p in d.iterdir():
+                m = _PAIR_RE.match(p.name)
+                if m:
+                    files.setdefault((str(int(m.group(1))), str(int(m.group(2)))), p)
+            return d, files
+    raise InputError(f"{root}: no ground-truth pair files (x_y.txt or x_y.map) in "
+                     f"{', '.join(c + '/' for c in _SHREC_GT_DIRS if c)} or the folder itself")
+
+
+def _read_shrec_pair_list(pair_list: Path) -> list[tuple[str, str]]:
+    pairs = []
+    for lineno, line in enumerate(pair_list.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+        s = line.strip()
+        if not s:
+            continue
+        toks = s.replace(",", " ").split()
+        if len(toks) != 2 or not all(t.isdigit() for t in toks):
+            raise InputError(f"{pair_list}: line {lineno} is not a pair of shape numbers: {s[:40]!r}")
+        pairs.append((str(int(toks[0])), str(int(toks[1]))))
+    return pairs
+
+
+def shrec19_pairs(root: str | Path, *, exclude: Iterable[str] = (),
+                  pairs: Sequence[tuple[str, str]] | None = None) -> list[PairRecord]:
     """The SHREC'19 evaluation pairs and their ground-truth map files.
 
     Parameters
@@ -446,11 +493,13 @@ def shrec19_pairs(root: str | Path, *, exclude: Iterable[str] = ()) -> list[Pair
     root : path
     exclude : iterable of str
         Shape names whose pairs are left out (e.g. :data:`SHREC19_PARTIAL`).
+    pairs : list of (source, target) shape names, optional
+        The pairs to use instead of the official list (each must have its ground-truth file).
 
     Returns
     -------
     list of PairRecord
-        ``(source, target, gt_path)``, in the order of the official pair list when
+        ``(source, target, gt_path)``, in the order of ``pairs``, else of the official pair list when
         ``PAIRS_list_SHREC19_connectivity.txt`` (or ``pairs.txt``) is in ``root``, else in numeric order of
         the ground-truth files found. ``load_pair_map(gt_path)`` gives, for each vertex of ``source``, the
         0-based index of its match on ``target``.
@@ -462,39 +511,22 @@ def shrec19_pairs(root: str | Path, *, exclude: Iterable[str] = ()) -> list[Pair
     """
     root = _check_root(root, "SHREC'19")
     meshes = _shrec19_meshes(root)
-    gt_dir = None
-    for c in _SHREC_GT_DIRS:
-        d = root / c if c else root
-        if d.is_dir() and any(_PAIR_RE.match(p.name) for p in d.iterdir()):
-            gt_dir = d
-            break
-    if gt_dir is None:
-        raise InputError(f"{root}: no ground-truth pair files (x_y.txt or x_y.map) in "
-                         f"{', '.join(c + '/' for c in _SHREC_GT_DIRS if c)} or the folder itself")
-    files: dict[tuple[str, str], Path] = {}
-    for p in gt_dir.iterdir():
-        m = _PAIR_RE.match(p.name)
-        if m:
-            files.setdefault((str(int(m.group(1))), str(int(m.group(2)))), p)
-
+    gt_dir, files = shrec19_gt_files(root)
     pair_list = next((root / n for n in (SHREC19_PAIRS_FILE, "pairs.txt") if (root / n).is_file()), None)
-    if pair_list is not None:
-        pairs = []
-        for lineno, line in enumerate(pair_list.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-            s = line.strip()
-            if not s:
-                continue
-            toks = s.replace(",", " ").split()
-            if len(toks) != 2 or not all(t.isdigit() for t in toks):
-                raise InputError(f"{pair_list}: line {lineno} is not a pair of shape numbers: {s[:40]!r}")
-            pairs.append((str(int(toks[0])), str(int(toks[1]))))
-        missing = [p for p in pairs if p not in files]
-        if missing:
-            raise InputError(f"{pair_list}: {len(missing)} listed pairs have no ground-truth file in {gt_dir} "
-                             f"(first: {missing[0][0]}_{missing[0][1]})")
+    if pairs is not None:
+        pairs = [(str(int(a)) if str(a).isdigit() else str(a), str(int(b)) if str(b).isdigit() else str(b))
+                 for a, b in pairs]
+        where = "the pairs given"
+    elif pair_list is not None:
+        pairs = _read_shrec_pair_list(pair_list)
+        where = str(pair_list)
     else:
         pairs = sorted(files, key=lambda k: (int(k[0]), int(k[1])))
-
+        where = ""
+    missing = [p for p in pairs if p not in files]
+    if missing:
+        raise InputError(f"{where}: {len(missing)} listed pairs have no ground-truth file in {gt_dir} "
+                         f"(first: {missing[0][0]}_{missing[0][1]})")
     skip = {str(int(e)) if str(e).isdigit() else str(e) for e in exclude}
     out = []
     for s, t in pairs:
@@ -562,7 +594,7 @@ def load_shared_topology(root: str | Path, pattern: str = "*.ply", *, name: str 
     -------
     Dataset
         Records (meshes already loaded, since the faces are compared) with
-        ``vertex_to_template = arange(N)``; split from ``root/train.txt`` / ``root/test.txt`` when present
+        ``template_vertices = arange(N)``; split from ``root/train.txt`` / ``root/test.txt`` when present
         (one shape name per line; unlisted shapes get ``""``), else ``""``.
 
     Raises
