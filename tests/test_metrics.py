@@ -1,5 +1,5 @@
 """Metrics: Princeton geodesic error against exact geodesics and an analytic case, point-cloud composition,
-exclusions, accuracy curves, keypoint error."""
+exclusions, accuracy curves, keypoint error; statistics over pairs against hand-computed cases."""
 
 import numpy as np
 import pytest
@@ -14,8 +14,13 @@ from ifmatch.eval.metrics import (
     cloud_to_mesh_vertices,
     evaluate_pair,
     geodesic_error,
+    bootstrap_mean_ci,
     keypoint_error,
     mean_error_x100,
+    median_over_pairs,
+    paired_difference,
+    share_above,
+    share_below,
 )
 
 
@@ -209,3 +214,57 @@ def test_keypoint_error_of_a_reflection(body_like_cloud):
     kt[4] = np.nan
     err = keypoint_error(P, kps, np.arange(len(P)), P, kt)
     assert np.isnan(err[4]) and np.allclose(err[:4], 0)
+
+
+# ------------------------------------------------------------------ statistics over pairs
+def test_median_and_shares_by_hand():
+    assert median_over_pairs([1.0, 3.0, 2.0, 10.0]) == 2.5
+    assert share_below([1.0, 5.0, 4.9, 6.0], 5) == 0.5  # 5 itself is not under 5
+    assert share_above([15.0, 15.1, 3.0], 15) == pytest.approx(1 / 3)  # nor is 15 over 15
+    assert np.isnan(share_below([], 5)) and np.isnan(median_over_pairs([]))
+    with pytest.raises(InputError):
+        share_above([1.0, np.nan], 15)
+
+
+def test_bootstrap_interval_by_hand():
+    # constant values: every resample has the same mean
+    assert bootstrap_mean_ci([3.0, 3.0, 3.0]) == (3.0, 3.0)
+    # two values {0, 1}: resample means are 0, 1/2, 1 with probabilities 1/4, 1/2, 1/4, so the 2.5% and 97.5%
+    # quantiles are 0 and 1
+    assert bootstrap_mean_ci([0.0, 1.0]) == (0.0, 1.0)
+    # {0, 0, 3}: means 0, 1, 2, 3 with probabilities 8/27, 12/27, 6/27, 1/27. 95%: 3 has 1/27 > 2.5% -> (0, 3);
+    # 90%: 3 has 1/27 < 5% while 2 or more has 7/27 -> the 95% quantile is 2
+    assert bootstrap_mean_ci([0.0, 0.0, 3.0]) == (0.0, 3.0)
+    assert bootstrap_mean_ci([0.0, 0.0, 3.0], level=0.9) == (0.0, 2.0)
+    assert bootstrap_mean_ci([7.0]) == (7.0, 7.0)
+    assert all(np.isnan(bootstrap_mean_ci([])))
+    with pytest.raises(InputError):
+        bootstrap_mean_ci([1.0], level=1.0)
+
+
+def test_bootstrap_interval_matches_the_normal_approximation_and_is_seeded():
+    x = np.random.default_rng(5).normal(10.0, 2.0, size=400)
+    lo, hi = bootstrap_mean_ci(x, n_boot=20_000, seed=1)
+    half = 1.96 * x.std() / np.sqrt(len(x))  # the textbook interval for a mean of 400 normal values
+    assert lo < x.mean() < hi
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.06)
+    assert (lo + hi) / 2 == pytest.approx(x.mean(), abs=0.1 * half)
+    assert bootstrap_mean_ci(x, n_boot=2000, seed=3) == bootstrap_mean_ci(x, n_boot=2000, seed=3)
+    assert bootstrap_mean_ci(x, n_boot=2000, seed=3) != bootstrap_mean_ci(x, n_boot=2000, seed=4)
+
+
+def test_paired_difference_by_hand_and_pairs_resampled_together():
+    assert paired_difference([1.0, 2.0], [0.0, 0.0]) == (1.5, 1.0, 2.0)  # d = {1, 2}: as the {0, 1} case + 1
+    b = np.array([2.0, 30.0, 5.0, 12.0, 40.0])
+    assert paired_difference(b - 0.5, b) == (-0.5, -0.5, -0.5)  # a constant gap: no uncertainty at all
+    # between-pair spread is large, the gap per pair small: the paired interval is narrow where resampling
+    # each method's pairs on its own would give a wide one
+    rng = np.random.default_rng(0)
+    base = rng.uniform(2, 40, size=60)
+    a = base + rng.normal(-1.0, 0.2, size=60)
+    d, lo, hi = paired_difference(a, base)
+    assert lo < d < hi < 0
+    lo_a, hi_a = bootstrap_mean_ci(a)
+    assert hi - lo < 0.05 * (hi_a - lo_a)
+    with pytest.raises(InputError, match="same length"):
+        paired_difference([1.0], [1.0, 2.0])

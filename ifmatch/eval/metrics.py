@@ -8,6 +8,11 @@ Supplementary, section "Evaluation":
 * Point clouds (Eq. PCEvaluation): compose the predicted map with the Euclidean "nearest vertex of the
   underlying mesh" maps F_X, F_Y and measure on the mesh; see :func:`evaluate_pair` for our exact reading.
 * Keypoints (CMU-Panoptic, K = 32): see :func:`keypoint_error`.
+
+Statistics over pairs (the tables of ``ifmatch evaluate``; one value per pair, e.g. its mean error x 100):
+:func:`median_over_pairs`, :func:`share_below`, :func:`share_above`, :func:`bootstrap_mean_ci` (percentile
+bootstrap of the mean, pairs resampled, seeded) and :func:`paired_difference` (mean of per-pair differences
+between two methods on the same pairs, with its bootstrap interval).
 """
 
 from __future__ import annotations
@@ -28,6 +33,11 @@ __all__ = [
     "accuracy_curve",
     "mean_error_x100",
     "keypoint_error",
+    "median_over_pairs",
+    "share_below",
+    "share_above",
+    "bootstrap_mean_ci",
+    "paired_difference",
 ]
 
 
@@ -393,3 +403,104 @@ def keypoint_error(
                 best = best[np.argmin(np.linalg.norm(Kt[best] - y.mean(axis=0), axis=1))]
             errors[i] = float(np.linalg.norm(Kt[int(np.atleast_1d(best)[0])] - Kt[i]))
     return errors
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Statistics over pairs
+# ----------------------------------------------------------------------------------------------------------
+def _values(values: np.ndarray, what: str = "values") -> np.ndarray:
+    x = np.asarray(values, dtype=np.float64).ravel()
+    if not np.isfinite(x).all():
+        raise InputError(f"{what} contain NaN or inf (pass the pairs that were scored)")
+    return x
+
+
+def median_over_pairs(values: np.ndarray) -> float:
+    """Median of the per-pair values ((n,) floats); NaN for none."""
+    x = _values(values)
+    return float(np.median(x)) if len(x) else float("nan")
+
+
+def share_below(values: np.ndarray, threshold: float) -> float:
+    """Fraction of the per-pair values strictly below ``threshold`` (e.g. pairs under 5); NaN for none.
+
+    Parameters
+    ----------
+    values : (n,) float array
+    threshold : float
+
+    Returns
+    -------
+    float in [0, 1]
+    """
+    x = _values(values)
+    return float((x < threshold).mean()) if len(x) else float("nan")
+
+
+def share_above(values: np.ndarray, threshold: float) -> float:
+    """Fraction of the per-pair values strictly above ``threshold`` (e.g. pairs over 15); NaN for none."""
+    x = _values(values)
+    return float((x > threshold).mean()) if len(x) else float("nan")
+
+
+def _bootstrap_means(x: np.ndarray, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    n = len(x)
+    out = np.empty(n_boot)
+    chunk = max(1, 2_000_000 // n)  # bounded memory for many pairs
+    for s in range(0, n_boot, chunk):
+        m = min(chunk, n_boot - s)
+        out[s:s + m] = x[rng.integers(0, n, size=(m, n))].mean(axis=1)
+    return out
+
+
+def bootstrap_mean_ci(values: np.ndarray, *, n_boot: int = 10_000, level: float = 0.95,
+                      seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean: the pairs are resampled with replacement.
+
+    Each of ``n_boot`` resamples draws ``n`` of the ``n`` values with replacement (numpy's default
+    generator seeded with ``seed``) and takes its mean; the interval is the ``(1 - level) / 2`` and
+    ``(1 + level) / 2`` quantiles (linear interpolation) of those means.
+
+    Parameters
+    ----------
+    values : (n,) float array
+        One value per pair.
+    n_boot : int
+        Resamples (>= 1).
+    level : float in (0, 1)
+    seed : int
+
+    Returns
+    -------
+    (low, high) : floats; NaN for no values, ``(x, x)`` for one.
+    """
+    x = _values(values)
+    if n_boot < 1 or not 0 < level < 1:
+        raise InputError(f"need n_boot >= 1 and 0 < level < 1, got {n_boot} and {level}")
+    if len(x) == 0:
+        return float("nan"), float("nan")
+    means = _bootstrap_means(x, int(n_boot), np.random.default_rng(seed))
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, *, n_boot: int = 10_000, level: float = 0.95,
+                      seed: int = 0) -> tuple[float, float, float]:
+    """Mean of the per-pair differences ``a - b`` of two methods on the same pairs, with its bootstrap
+    interval (:func:`bootstrap_mean_ci` of the differences: pairs are resampled, both methods together).
+
+    Parameters
+    ----------
+    a, b : (n,) float arrays
+        The two methods' values on the same n pairs, in the same order.
+
+    Returns
+    -------
+    (mean difference, low, high) : floats (negative: ``a`` lower, i.e. better for an error)
+    """
+    x, y = _values(a, "a"), _values(b, "b")
+    if x.shape != y.shape:
+        raise InputError(f"paired values must have the same length, got {len(x)} and {len(y)}")
+    d = x - y
+    lo, hi = bootstrap_mean_ci(d, n_boot=n_boot, level=level, seed=seed)
+    return (float(d.mean()) if len(d) else float("nan")), lo, hi
