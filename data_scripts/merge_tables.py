@@ -66,7 +66,7 @@ def main() -> None:
     if a.out:
         a.out.write_text(text)
     if a.curves:
-        from ifmatch.eval.benchmark import write_curves_figure
+        from ifmatch.eval.tables import write_curves_figure
 
         a.curves.mkdir(parents=True, exist_ok=True)
         for v, c in curves.items():

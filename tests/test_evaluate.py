@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 
 import numpy as np
 import pytest
@@ -392,15 +393,23 @@ def test_bad_benchmarks_raise_input_error(bench, tmp_path):
             (bad / e[k]).write_bytes((bench["root"] / e[k]).read_bytes())
     np.save(bad / "remeshed/A.gt.npy", np.zeros(5, np.int64))
     (bad / "variants.json").write_text(json.dumps(index))
-    with pytest.raises(InputError, match="entries but the geometry"):
-        evaluate_benchmark(bad, {"o": _oracle(bench)}, tmp_path / "o", clean_dir=bench["clean"], progress=False)
-    # no clean meshes to be found
+    # ... is not an error that ends the run: the pairs with A are skipped rows that say why
+    res = evaluate_benchmark(bad, {"o": _oracle(bench)}, tmp_path / "o", clean_dir=bench["clean"], progress=False)
+    by_pair = {(r["source"], r["target"]): r for r in res.rows}
+    assert by_pair[("A", "B")]["status"] == by_pair[("C", "A")]["status"] == "skipped"
+    assert "entries but the geometry" in by_pair[("A", "B")]["message"]
+    assert by_pair[("B", "C")]["status"] == "ok" and res.error("remeshed", "o") == pytest.approx(0.0, abs=1e-6)
+    md = (tmp_path / "o" / "table.md").read_text()
+    assert "(1/3 pairs)" in md and "skipped on remeshed: 2 pairs" in md and "A.gt.npy" in md
+    with open(tmp_path / "o" / "results.csv") as f:
+        assert [r["status"] for r in csv.DictReader(f)].count("skipped") == 2
+    # no clean mesh to be found for any body: nothing can be scored, one line
     for e in index["entries"]:
         e["source"] = "nowhere/x.ply"
     np.save(bad / "remeshed/A.gt.npy", bench["gts"][("remeshed", "A")])
     (bad / "variants.json").write_text(json.dumps(index))
-    with pytest.raises(InputError, match="clean mesh"):
-        evaluate_benchmark(bad, {"o": _oracle(bench)}, tmp_path / "o", progress=False)
+    with pytest.raises(InputError, match="no pair can be evaluated: clean mesh"):
+        evaluate_benchmark(bad, {"o": _oracle(bench)}, tmp_path / "o2", progress=False)
     index, by = load_benchmark(bench["root"])
     assert list(by) == ["remeshed", "clutter", "missing_parts", "depth_scan"] and len(by["clutter"]) == 3
 
@@ -488,3 +497,264 @@ def test_build_methods_passes_inference_overrides_to_the_learned_matchers():
     args = _parser().parse_args(["evaluate", "--benchmark", "x", "--out", "y", "--set", "infer.chamfer_trim=0.1",
                                  "--set", "infer.time_budget_s=none"])
     assert args.infer_overrides == ["infer.chamfer_trim=0.1", "infer.time_budget_s=none"]
+
+
+# ------------------------------------------------------------------ statistics, resume, Ctrl-C, inputs
+class _Counting:
+    """A method that counts its calls and, when told, raises KeyboardInterrupt on call number ``stop_at``."""
+
+    def __init__(self, fn, stop_at=None):
+        self.fn, self.stop_at, self.calls = fn, stop_at, 0
+        self.signature = "counting oracle"  # the same method across instances (for resume)
+
+    def __call__(self, src, tgt):
+        self.calls += 1
+        if self.stop_at is not None and self.calls == self.stop_at:
+            raise KeyboardInterrupt
+        return self.fn(src, tgt)
+
+
+def _strip_times(rows):
+    return [{k: v for k, v in r.items() if k not in ("seconds", "method_timings")} for r in rows]
+
+
+def test_tables_report_statistics_over_pairs_and_paired_differences(run):
+    res, out, _ = run
+    # "wrong" on remeshed: its three per-pair errors, by hand from the rows
+    errs = np.array([r["error_x100"] for r in res.rows if r["variant"] == "remeshed" and r["method"] == "wrong"])
+    s = res.stats["per_method"]["remeshed"]["wrong"]
+    assert s["mean_x100"] == pytest.approx(errs.mean()) and s["median_x100"] == pytest.approx(np.median(errs))
+    assert s["share_under_5"] == 0.0 and s["share_over_15"] == pytest.approx(np.mean(errs > 15))
+    # oracle is not a baseline, euclidean and zoomout are: oracle - euclidean, per pair, on remeshed = 0 - 0
+    d = res.stats["paired"]["remeshed"]["oracle"]["euclidean"]
+    assert d["n_pairs"] == 3 and d["mean_difference_x100"] == pytest.approx(0.0, abs=1e-6)
+    d = res.stats["paired"]["missing_parts"]["wrong"]["euclidean"]
+    eu = {r["pair"]: r["error_x100"] for r in res.rows if r["variant"] == "missing_parts" and r["method"] == "euclidean"}
+    wr = {r["pair"]: r["error_x100"] for r in res.rows if r["variant"] == "missing_parts" and r["method"] == "wrong"}
+    assert d["mean_difference_x100"] == pytest.approx(np.mean([wr[k] - eu[k] for k in wr]))
+    assert "zoomout" not in res.stats["paired"]["clutter"]["wrong"]  # "*" on clouds: nothing to pair
+    md = (out / "table.md").read_text()
+    assert "## Statistics over pairs" in md and "## Paired differences" in md
+    line = [ln for ln in md.splitlines() if ln.startswith("| remeshed | wrong | 3 |")][0]
+    assert f"{s['mean_x100']:.2f}" in line and f"[{s['ci_low']:.2f}, {s['ci_high']:.2f}]" in line
+    with open(out / "stats.csv") as f:
+        st = {(r["variant"], r["method"]): r for r in csv.DictReader(f)}
+    assert float(st[("remeshed", "wrong")]["median_x100"]) == pytest.approx(s["median_x100"])
+    with open(out / "paired.csv") as f:
+        pr = list(csv.DictReader(f))
+    assert {(r["method"], r["baseline"]) for r in pr if r["variant"] == "remeshed"} == {
+        ("oracle", "euclidean"), ("oracle", "zoomout"), ("wrong", "euclidean"), ("wrong", "zoomout")}
+    assert json.loads((out / "results.json").read_text())["stats"]["settings"]["n_boot"] == 10_000
+
+
+def test_each_finished_pair_is_written_and_a_rerun_redoes_nothing(bench, tmp_path):
+    m = _Counting(_oracle(bench))
+    first = evaluate_benchmark(bench["root"], {"o": m}, tmp_path, clean_dir=bench["clean"],
+                               variants=["remeshed", "clutter"], progress=False)
+    assert m.calls == 6 and len(list((tmp_path / "pairs").rglob("pair*.json"))) == 6
+    again = _Counting(_oracle(bench))
+    second = evaluate_benchmark(bench["root"], {"o": again}, tmp_path, clean_dir=bench["clean"],
+                                variants=["remeshed", "clutter"], progress=False)
+    assert again.calls == 0 and second.meta["resumed_rows"] == 6
+    assert second.rows == first.rows and second.summary == first.summary  # seconds too: those of the first run
+    assert "6 rows reused" in (tmp_path / "table.md").read_text()
+    # a changed input file: only its pairs are redone (A is the source of one pair and the target of another)
+    f = bench["root"] / "remeshed" / "A.ply"
+    st = f.stat()
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    try:
+        third = _Counting(_oracle(bench))
+        evaluate_benchmark(bench["root"], {"o": third}, tmp_path, clean_dir=bench["clean"],
+                           variants=["remeshed", "clutter"], progress=False)
+        assert third.calls == 2
+    finally:
+        os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    # another method under the same name is another signature: redone; resume=False redoes everything
+    other = _Counting(_oracle(bench))
+    other.signature = "another oracle"
+    evaluate_benchmark(bench["root"], {"o": other}, tmp_path, clean_dir=bench["clean"], variants=["remeshed"],
+                       progress=False)
+    assert other.calls == 3
+    fresh = _Counting(_oracle(bench))
+    fresh.signature = "another oracle"
+    evaluate_benchmark(bench["root"], {"o": fresh}, tmp_path, clean_dir=bench["clean"], variants=["remeshed"],
+                       progress=False, resume=False)
+    assert fresh.calls == 3
+
+
+def test_ctrl_c_keeps_what_is_done_and_the_rerun_finishes_the_rest(bench, tmp_path):
+    from ifmatch.eval.benchmark import EvaluationInterrupted
+
+    full = evaluate_benchmark(bench["root"], {"o": _Counting(_oracle(bench))}, tmp_path / "full",
+                              clean_dir=bench["clean"], variants=["remeshed", "clutter"], progress=False)
+    m = _Counting(_oracle(bench), stop_at=4)
+    with pytest.raises(EvaluationInterrupted) as ei:
+        evaluate_benchmark(bench["root"], {"o": m}, tmp_path / "cut", clean_dir=bench["clean"],
+                           variants=["remeshed", "clutter"], progress=False)
+    assert "3 of 6 pairs" in str(ei.value) and "\n" not in str(ei.value)
+    assert isinstance(ei.value, KeyboardInterrupt)
+    md = (tmp_path / "cut" / "table.md").read_text()
+    assert "INTERRUPTED after 3 of 6 pairs" in md
+    with open(tmp_path / "cut" / "results.csv") as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["ok"] * 3
+    assert ei.value.results.meta["interrupted"] == {"pairs_done": 3, "pairs_total": 6}
+    rest = _Counting(_oracle(bench))
+    done = evaluate_benchmark(bench["root"], {"o": rest}, tmp_path / "cut", clean_dir=bench["clean"],
+                              variants=["remeshed", "clutter"], progress=False)
+    assert rest.calls == 3  # only the pairs the interrupted run had not finished
+    assert _strip_times(done.rows) == _strip_times(full.rows)
+    assert "INTERRUPTED" not in (tmp_path / "cut" / "table.md").read_text()
+
+
+def test_cli_ctrl_c_exits_130_with_one_line(bench, tmp_path, capsys, monkeypatch):
+    import ifmatch.eval.benchmark as B
+    from ifmatch.cli import main
+
+    monkeypatch.setattr(B, "build_methods", lambda *a, **k: ({"euclidean": _Counting(_oracle(bench), 2)}, []))
+    code = main(["evaluate", "--benchmark", str(bench["root"]), "--clean", str(bench["clean"]), "--out",
+                 str(tmp_path), "--methods", "euclidean", "--variants", "remeshed", "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130 and len(err) == 1 and "interrupted after 1 of 3 pairs" in err[0] and "resume" in err[0]
+    assert (tmp_path / "table.md").is_file() and len(list((tmp_path / "pairs").rglob("*.json"))) == 1
+
+
+def test_out_is_checked_before_any_method_runs(bench, tmp_path):
+    m = _Counting(_oracle(bench))
+    kw = dict(clean_dir=bench["clean"], variants=["remeshed"], progress=False)
+    with pytest.raises(InputError, match="is an input folder"):
+        evaluate_benchmark(bench["root"], {"o": m}, bench["root"], **kw)
+    with pytest.raises(InputError, match="is an input folder"):
+        evaluate_benchmark(bench["root"], {"o": m}, bench["root"] / "remeshed", **kw)
+    with pytest.raises(InputError, match="is an input folder"):
+        evaluate_benchmark(bench["root"], {"o": m}, bench["clean"], **kw)
+    with pytest.raises(InputError, match="not a folder"):
+        evaluate_benchmark(bench["root"], {"o": m}, bench["root"] / "remeshed" / "A.ply", **kw)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="cannot write"):
+        evaluate_benchmark(bench["root"], {"o": m}, tmp_path / "file" / "out", **kw)
+    assert m.calls == 0 and not list(bench["root"].glob("*.csv"))
+
+
+def test_every_input_is_read_before_the_first_method_call(bench, tmp_path, monkeypatch):
+    import ifmatch.eval.plan as P
+
+    events = []
+    real = P.load_shape
+    monkeypatch.setattr(P, "load_shape", lambda *a, **k: (events.append("load"), real(*a, **k))[1])
+
+    def method(src, tgt):
+        events.append("call")
+        return _oracle(bench)(src, tgt)
+
+    evaluate_benchmark(bench["root"], {"o": method}, tmp_path, clean_dir=bench["clean"],
+                       variants=["remeshed", "missing_parts"], progress=False)
+    first_call = events.index("call")
+    assert events.count("load") == 9 and "load" not in events[first_call:]  # 6 variant files + 3 clean meshes
+
+
+def test_a_truncated_file_is_a_skipped_row_with_its_reason(bench, tmp_path):
+    bad = tmp_path / "bench"
+    index = json.loads((bench["root"] / "variants.json").read_text())
+    index["entries"] = [e for e in index["entries"] if e["variant"] == "clutter"]
+    for e in index["entries"]:
+        (bad / e["file"]).parent.mkdir(parents=True, exist_ok=True)
+        for k in ("file", "gt"):
+            (bad / e[k]).write_bytes((bench["root"] / e[k]).read_bytes())
+    data = (bad / "clutter" / "C.ply").read_bytes()
+    (bad / "clutter" / "C.ply").write_bytes(data[: len(data) // 2])  # cut in the middle of its points
+    (bad / "variants.json").write_text(json.dumps(index))
+    m = _Counting(_oracle(bench))
+    res = evaluate_benchmark(bad, {"o": m}, tmp_path / "out", clean_dir=bench["clean"], progress=False)
+    rows = {(r["source"], r["target"]): r for r in res.rows}
+    assert rows[("A", "B")]["status"] == "ok" and m.calls == 1
+    assert rows[("B", "C")]["status"] == rows[("C", "A")]["status"] == "skipped"
+    assert "C.ply" in rows[("B", "C")]["message"]
+    assert res.summary["clutter"]["o"]["n_skipped"] == 2
+    assert "skipped on clutter: 2 pairs" in (tmp_path / "out" / "table.md").read_text()
+
+
+class _QualityResult:
+    def __init__(self, p2p):
+        self.p2p_src_to_tgt, self.outlier = p2p, None
+        self.quality_source = {"chamfer": 0.01, "outliers": 0.5}
+        self.quality_target = 0.02
+        self.extras = {"note": "x", "error_x100": 99.0}  # a clashing name is prefixed
+
+
+def test_extra_per_pair_fields_reach_results_csv(bench, tmp_path):
+    class WithQuality:
+        def match(self, src, tgt):
+            return _QualityResult(_oracle(bench)(src, tgt)), {"map": 0.0, "quality_target": 0.03}
+
+        def __call__(self, src, tgt):
+            return self.match(src, tgt)[0].p2p_src_to_tgt
+
+    res = evaluate_benchmark(bench["root"], {"q": WithQuality(), "e": _oracle(bench)}, tmp_path,
+                             clean_dir=bench["clean"], variants=["remeshed"], progress=False)
+    with open(tmp_path / "results.csv") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        header = reader.fieldnames
+    extra = ["quality_source_chamfer", "quality_source_outliers", "quality_target", "note", "extra_error_x100"]
+    assert header[-len(extra):] == extra and header[: -len(extra)][:3] == ["variant", "method", "pair"]
+    q = [r for r in rows if r["method"] == "q"][0]
+    assert float(q["quality_source_chamfer"]) == 0.01 and float(q["quality_target"]) == 0.03  # timings' wins
+    assert float(q["error_x100"]) == pytest.approx(0.0, abs=1e-6) and q["extra_error_x100"] == "99.0"
+    assert json.loads(q["method_timings"]) == {"map": 0.0}
+    assert all(r["quality_target"] == "" for r in rows if r["method"] == "e")
+    assert res.error("remeshed", "q") == pytest.approx(0.0, abs=1e-6)  # the table is unaffected
+
+
+def test_cli_pairs_file(bench, tmp_path):
+    (tmp_path / "pairs.txt").write_text("# source target\nB A\nC.ply,B\n")
+    args = _parser().parse_args(["evaluate", "--benchmark", str(bench["root"]), "--out", str(tmp_path / "o"),
+                                 "--methods", "euclidean", "--clean", str(bench["clean"]), "--pairs",
+                                 str(tmp_path / "pairs.txt"), "--variants", "remeshed", "--no-progress"])
+    assert args.func(args) == 0
+    with open(tmp_path / "o" / "results.csv") as f:
+        assert [(r["source"], r["target"]) for r in csv.DictReader(f)] == [("B", "A"), ("C", "B")]
+    (tmp_path / "pairs.txt").write_text("B Z\n")
+    args.pairs = tmp_path / "pairs.txt"
+    with pytest.raises(InputError, match="names shape 'Z'"):
+        args.func(args)
+
+
+FAST_FIT = ["--set", "infer.stage1_steps=2", "--set", "infer.stage2_steps=2", "--set", "infer.n_restarts=1",
+            "--set", "infer.n_points=100", "--set", "infer.retrieval_points=64", "--set", "infer.time_budget_s=none"]
+
+
+@pytest.mark.slow
+def test_cli_fits_go_to_a_cache_under_out_and_a_rerun_refits_nothing(bench, tmp_path, capsys):
+    # the shipped model on the tiny benchmark with a few fit steps: three shapes, three fits
+    out = tmp_path / "out"
+    argv = ["evaluate", "--benchmark", str(bench["root"]), "--clean", str(bench["clean"]), "--out", str(out),
+            "--methods", "ifmatch", "--variants", "remeshed", "--no-progress", *FAST_FIT]
+    assert _parser().parse_args(argv).func(_parser().parse_args(argv)) == 0
+
+    def fits():
+        return {p: (p.stat().st_mtime_ns, p.stat().st_ino) for p in (out / "fits").rglob("*") if p.is_file()}
+
+    first = fits()
+    assert len(first) == 3 and all(p.parent == out / "fits" / "ifmatch" for p in first)
+    table = json.loads((out / "results.json").read_text())["rows"]
+    # the pairs lost (as if killed before their rows were written): redone from the cached fits, no new fit
+    for p in (out / "pairs").rglob("*.json"):
+        p.unlink()
+    args = _parser().parse_args(argv)
+    assert args.func(args) == 0
+    assert fits() == first  # every fit is written when it is made, so an unchanged cache means no refit
+    again = json.loads((out / "results.json").read_text())["rows"]
+    assert _strip_times(again) == _strip_times(table)
+    # and with the rows there, the matcher is not even called
+    import ifmatch.match as M
+
+    calls = []
+    real = M.Matcher.match
+    try:
+        M.Matcher.match = lambda self, *a, **k: (calls.append(1), real(self, *a, **k))[1]
+        args = _parser().parse_args(argv)
+        assert args.func(args) == 0
+    finally:
+        M.Matcher.match = real
+    assert calls == [] and fits() == first
+    assert "3 rows reused" in capsys.readouterr().out
