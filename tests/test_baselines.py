@@ -117,3 +117,13 @@ def test_zoomout_refuses_point_clouds_and_bad_options():
     with pytest.raises(InputError, match="referenced vertices"):
         zoomout(mesh, mesh, k_final=len(V) + 1, k_init=10)
     assert BASELINES["zoomout"] is zoomout and BASELINES["euclidean_nn"] is euclidean_nn
+
+
+def test_zoomout_is_the_same_on_every_call_even_with_repeated_eigenvalues():
+    # a shape in two pieces has two zero eigenvalues: an unseeded eigensolver picked another basis each call
+    m = trimesh.creation.icosphere(2)
+    V, F = np.asarray(m.vertices), np.asarray(m.faces)
+    two = Shape(np.vstack([V, V * 0.8 + [3.0, 0, 0]]), np.vstack([F, F + len(V)]), name="two pieces")
+    one = Shape(V * [1.2, 1.0, 0.9], F, name="one")
+    maps = [zoomout(two, one, k_init=10, k_final=30, n_descr=10) for _ in range(3)]
+    assert all(np.array_equal(maps[0], p) for p in maps[1:])

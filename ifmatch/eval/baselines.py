@@ -86,15 +86,24 @@ def farthest_point_sample(points: np.ndarray, n: int, start: int = 0) -> np.ndar
 
 
 def _spectral_mesh(V: np.ndarray, F: np.ndarray, k: int, laplacian: str, name: str):
-    """A pyFM TriMesh, area-normalised and centred, with its first ``k`` Laplace-Beltrami eigenpairs."""
+    """A pyFM TriMesh, area-normalised and centred, with its first ``k`` Laplace-Beltrami eigenpairs.
+
+    The eigenpairs are pyFM's (shift-invert Lanczos, ``W x = lambda A x``, shift -0.01) but started from a
+    fixed vector: left to itself ARPACK starts from a fresh random one on every call, which on a mesh with
+    repeated eigenvalues (a partial shape in several pieces) picks another basis of the eigenspace each
+    time, so the same pair gave another ZoomOut map on every run.
+    """
     from pyFM.mesh import TriMesh
+    from scipy.sparse.linalg import eigsh
 
     tried = ["cotan", "robust"] if laplacian == "auto" else [laplacian]
     err: Exception | None = None
     for kind in tried:
         mesh = TriMesh(V, F, area_normalize=True, center=True, name=name)
         try:
-            mesh.process(k=k, robust=(kind == "robust"), verbose=False)
+            mesh.compute_operators(robust=(kind == "robust"))
+            v0 = np.random.default_rng(0).uniform(-1.0, 1.0, mesh.stiffness.shape[0])
+            mesh.eigenvalues, mesh.eigenvectors = eigsh(mesh.stiffness, k=k, M=mesh.mass, sigma=-0.01, v0=v0)
         except Exception as e:  # noqa: BLE001 - eigensolver failures on degenerate meshes; try the next Laplacian
             err = e
             continue
