@@ -47,7 +47,7 @@ def test_check_out_dir(tmp_path):
     root, clean = _bench(tmp_path)
     plan = plan_benchmark(root, clean_dir=clean)
     assert check_out_dir(tmp_path / "new" / "out", plan).is_dir()
-    for bad in (root, root / "v", clean, root / ".." / "b"):
+    for bad in (root, root / "v", clean, clean / "meshes", root / ".." / "b"):
         with pytest.raises(InputError, match="input folder"):
             check_out_dir(bad, plan)
     with pytest.raises(InputError, match="not a folder"):

@@ -410,7 +410,8 @@ def plan_benchmark(
     }
     if kp_file is not None:
         meta["keypoints_file"] = str(kp_file)
-    dirs = [bdir] + ([cdir] if cdir else []) + sorted({e.file.parent for es in by_variant.values() for e in es})
+    dirs = [bdir] + ([cdir] if cdir else []) + sorted({e.file.parent for es in by_variant.values() for e in es}
+                                                      | {p.parent for p in found})
     return Plan("benchmark", bdir, list(by_variant), group_by_target(jobs, list(clean_paths), list(by_variant)),
                 clean_paths, keypoints, human_kp, meta, dirs)
 
