@@ -69,6 +69,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from ..errors import InputError
 from .dataset_plan import DATASET_CHOICES, plan_dataset
@@ -353,8 +354,6 @@ def _run_job(job: Job, truth: Truth, plan: Plan, inp: Inputs, methods: dict[str,
 def _run_jobs(plan: Plan, inp: Inputs, methods: dict[str, Callable], store: RowStore, run: _Run, *,
               mesh_only: Sequence[str], geodesic_method: str, progress: bool) -> None:
     """The jobs in plan order; a target's geodesic distances are released once its pairs are done."""
-    from tqdm.auto import tqdm
-
     sigs = {name: method_signature(fn) for name, fn in methods.items()}
     remaining = Counter(j.target for j in plan.jobs)
     geodesics: dict[str, GeodesicDistances] = {}

@@ -9,6 +9,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from .. import __version__
+
 __all__ = ["machine_info"]
 
 #: Packages whose versions change numbers or timings.
@@ -47,8 +49,6 @@ def machine_info() -> dict[str, Any]:
         ``omp_num_threads``; ``gpu`` when torch is already imported and sees a CUDA device (torch is not
         imported here: that costs seconds).
     """
-    from .. import __version__
-
     model, physical, logical = _cpuinfo()
     try:
         usable = len(os.sched_getaffinity(0))

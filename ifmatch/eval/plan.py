@@ -21,6 +21,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..errors import InputError
+from ..data.datasets import load_pair_map
 from ..data.io import Shape, load_shape
 
 __all__ = [
@@ -535,8 +536,6 @@ def _job_truth(job: Job, inp: Inputs) -> Truth:
     src, src_gt = inp.shapes[job.src.key]
     tgt_clean = inp.clean[job.target]
     if job.pair_gt is not None:
-        from ..data.datasets import load_pair_map
-
         m = load_pair_map(job.pair_gt, n_source=src.n_vertices, n_target=tgt_clean.n_vertices)
         return Truth(eval_src=np.arange(src.n_vertices, dtype=np.int64), eval_tgt=m)
     if job.src.template_vertices is not None:

@@ -18,6 +18,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..config import to_dict
 from ..data.io import atomic_write_bytes
 from .plan import Job
 
@@ -38,8 +39,6 @@ def method_signature(fn: Callable) -> str:
     if isinstance(sig, str):
         return sig
     if hasattr(fn, "checkpoint") and hasattr(fn, "cfg"):
-        from ..config import to_dict
-
         ck = Path(fn.checkpoint)
         st = ck.stat()
         fitter = getattr(fn, "fitter", None)

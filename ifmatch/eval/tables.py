@@ -22,6 +22,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from ..data.io import atomic_write_bytes, jsonable
+from ..errors import InputError
 from .metrics import bootstrap_mean_ci, median_over_pairs, paired_difference, share_above, share_below
 from .score import NOT_APPLICABLE, ROW_FIELDS, SKIPPED, precision_recall
 
@@ -136,8 +137,6 @@ def choose_baselines(methods: list[str], baselines: list[str] | None = None) -> 
     if baselines is not None:
         unknown = [b for b in baselines if b not in methods]
         if unknown:
-            from ..errors import InputError
-
             raise InputError(f"baselines {unknown} are not among the methods ({', '.join(methods)})")
         base = list(baselines)
     else:
