@@ -211,7 +211,7 @@ def test_cli_dataset_errors_are_one_line(case, faust, tmp_path, capsys):
             "--methods", "euclidean", "--no-progress"]
     expect = {"wrong root": "does not exist", "missing vts": "no correspondence file tr_reg_081.vts",
               "pair names a missing shape": "names shape 'tr_reg_050'", "no test shapes": "pass --split all",
-              "root without --dataset": "--root is for --dataset", "out is the root": "is an input folder"}[case]
+              "root without --dataset": "--root is for --dataset", "out is the root": "is also an input"}[case]
     if case == "wrong root":
         argv[4] = str(tmp_path / "nowhere")
     elif case == "missing vts":

@@ -621,15 +621,17 @@ def test_cli_ctrl_c_exits_130_with_one_line(bench, tmp_path, capsys, monkeypatch
 def test_out_is_checked_before_any_method_runs(bench, tmp_path):
     m = _Counting(_oracle(bench))
     kw = dict(clean_dir=bench["clean"], variants=["remeshed"], progress=False)
-    with pytest.raises(InputError, match="is an input folder"):
+    with pytest.raises(InputError, match="is also an input"):
         evaluate_benchmark(bench["root"], {"o": m}, bench["root"], **kw)
-    with pytest.raises(InputError, match="is an input folder"):
+    with pytest.raises(InputError, match="is also an input"):
         evaluate_benchmark(bench["root"], {"o": m}, bench["root"] / "remeshed", **kw)
-    with pytest.raises(InputError, match="is an input folder"):
+    with pytest.raises(InputError, match="is also an input"):
         evaluate_benchmark(bench["root"], {"o": m}, bench["clean"], **kw)
-    with pytest.raises(InputError, match="not a folder"):
+    with pytest.raises(InputError, match="is also an input"):
         evaluate_benchmark(bench["root"], {"o": m}, bench["root"] / "remeshed" / "A.ply", **kw)
     (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        evaluate_benchmark(bench["root"], {"o": m}, tmp_path / "file", **kw)
     with pytest.raises(InputError, match="cannot write"):
         evaluate_benchmark(bench["root"], {"o": m}, tmp_path / "file" / "out", **kw)
     assert m.calls == 0 and not list(bench["root"].glob("*.csv"))

@@ -48,10 +48,13 @@ def test_check_out_dir(tmp_path):
     plan = plan_benchmark(root, clean_dir=clean)
     assert check_out_dir(tmp_path / "new" / "out", plan).is_dir()
     for bad in (root, root / "v", clean, clean / "meshes", root / ".." / "b"):
-        with pytest.raises(InputError, match="input folder"):
+        with pytest.raises(InputError, match="is also an input"):
             check_out_dir(bad, plan)
-    with pytest.raises(InputError, match="not a folder"):
+    with pytest.raises(InputError, match="is also an input"):
         check_out_dir(root / "v" / "A.ply", plan)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        check_out_dir(tmp_path / "file", plan)
     with pytest.raises(InputError, match="cannot write"):
         check_out_dir(root / "v" / "A.ply" / "sub", plan)
     assert not list((tmp_path / "new" / "out").iterdir())  # the probe file is gone

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..data.datasets import load_pair_map
-from ..data.io import Shape, load_shape
+from ..data.io import Shape, check_out_not_input, load_shape
 
 __all__ = [
     "PART_TO_WHOLE_VARIANTS",
@@ -420,13 +420,6 @@ def plan_benchmark(
 # ----------------------------------------------------------------------------------------------------------
 # The output folder
 # ----------------------------------------------------------------------------------------------------------
-def _same(a: Path, b: Path) -> bool:
-    try:
-        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
-    except OSError:
-        return False
-
-
 def check_out_dir(out_dir: str | os.PathLike, plan: Plan | None = None) -> Path:
     """Refuse an output folder that is an input, or that cannot be written, before anything runs.
 
@@ -447,15 +440,10 @@ def check_out_dir(out_dir: str | os.PathLike, plan: Plan | None = None) -> Path:
         ``out_dir`` is a file, equals an input folder or file, or cannot be created or written.
     """
     out = Path(out_dir)
+    if plan is not None:  # the package's one check (same file or folder, through links and ..)
+        check_out_not_input(out, *plan.input_dirs, *plan.input_files, option="--out")
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
-    if plan is not None:
-        for d in plan.input_dirs:
-            if _same(out, d):
-                raise InputError(f"--out {out} is an input folder ({d}); choose another output folder")
-        for f in plan.input_files:
-            if _same(out, f):
-                raise InputError(f"--out {out} is an input file; choose another output folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=out)
