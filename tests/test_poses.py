@@ -200,3 +200,118 @@ def test_bent_poses_are_strongly_bent(rig):
     _, recs = poses.sample_poses(rig, 20, 5, bent_fraction=1.0)
     assert all(r["template"] == "bent" for r in recs)
     assert min(r["angles"]["spine_flex"] for r in recs) > 30
+
+
+# ---------------------------------------------------------------------------------------------------------
+# families
+from dataclasses import replace  # noqa: E402
+
+from ifmatch.data import coverage, pose_templates  # noqa: E402
+
+
+@pytest.mark.parametrize("family", list(poses.FAMILIES))
+def test_every_template_of_every_family_is_valid(rig, family):
+    fam = poses.FAMILIES[family]
+    for name in fam.templates:
+        t, recs = poses.sample_poses(rig, 12, 0, templates=[name], bent_fraction=0.0, family=family)
+        r = t[..., :3, :3]
+        assert torch.isfinite(t).all()
+        assert torch.allclose(r @ r.transpose(-1, -2), torch.eye(3, dtype=t.dtype).expand_as(r), atol=1e-10)
+        assert torch.allclose(torch.linalg.det(r), torch.ones(r.shape[:2], dtype=t.dtype), atol=1e-10)
+        for rec in recs:
+            assert rec["template"] == name and set(rec["angles"]) == set(fam.limits)
+            for k, (lo, hi) in fam.limits.items():
+                assert lo <= rec["angles"][k] <= hi and np.isfinite(rec["angles"][k]), (name, k)
+        assert json.loads(json.dumps(recs)) == recs
+        assert torch.equal(poses.pose_tensor(rig, recs), t)
+    # the wide limits contain the classic ones: a classic pose is a valid wide pose
+    for k, (lo, hi) in poses.JOINT_RANGES.items():
+        assert poses.FAMILIES["wide"].limits[k][0] <= lo and hi <= poses.FAMILIES["wide"].limits[k][1]
+
+
+def test_unknown_family_and_bent_in_open_world(rig):
+    with pytest.raises(InputError, match="pose family"):
+        poses.sample_poses(rig, 3, 0, family="nosuch")
+    with pytest.raises(InputError, match="bent"):
+        poses.sample_poses(rig, 3, 0, family="open_world", bent_fraction=0.1)
+
+
+def test_wide_never_samples_the_held_out_region_but_would_without_the_rule():
+    n = 3000
+    recs = poses.sample_records(n, 0, family="wide")
+    assert not any(pose_templates.in_held_out_region(r["angles"]) for r in recs)
+    raw = poses.sample_records(n, 0, family=replace(poses.FAMILIES["wide"], exclude=None))
+    hits = {b for r in raw for b in pose_templates.held_out_boxes(r["angles"])}
+    assert hits == set(pose_templates.HELD_OUT_BOXES)  # the rule is what keeps them out
+    ow = poses.sample_records(400, 1, family="open_world")
+    assert all(pose_templates.in_held_out_region(r["angles"]) for r in ow)
+    assert {b for r in ow for b in pose_templates.held_out_boxes(r["angles"])} == set(pose_templates.HELD_OUT_BOXES)
+
+
+def test_held_out_boxes_on_hand_made_poses(rig):
+    a = neutral(rig)
+    assert pose_templates.held_out_boxes(a) == []
+    g = {**a, **{f"{k}_{s}": v for s in "lr" for k, v in (("sh_elev", 100.0), ("sh_plane", 0.0), ("elbow_flex", 90.0))}}
+    assert pose_templates.held_out_boxes(g) == ["goalpost"]
+    assert pose_templates.held_out_boxes({**g, "elbow_flex_r": 30.0}) == []  # one arm only
+    s = {**a, "spine_lat": 30.0, "sh_elev_r": 150.0}
+    assert pose_templates.held_out_boxes(s) == ["side_stretch"]
+    assert pose_templates.held_out_boxes({**a, "spine_lat": 30.0, "sh_elev_l": 150.0}) == []  # concave side
+    k = {**a, "hip_abd_r": 50.0, "knee_flex_r": 10.0, "hip_abd_l": 5.0}
+    assert pose_templates.held_out_boxes(k) == ["side_leg_raise"]
+
+
+def posed_keypoints(model, rig, n, seed, **kw):
+    from ifmatch.data.humans import TEMPLATE_PHENOTYPE, _posed
+
+    t, recs = poses.sample_poses(rig, n, seed, dtype=model.dtype, **kw)
+    ph = np.tile([[TEMPLATE_PHENOTYPE[k] for k in model.phenotype_labels]], (n, 1))
+    return _posed(model, ph, t)[1], recs
+
+
+def test_wide_family_covers_what_it_should(model, rig):
+    # fractions measured on the keypoints of posed bodies (so a sign error in the sampler shows up)
+    kp_w, _ = posed_keypoints(model, rig, 800, 0, family="wide")
+    kp_c, _ = posed_keypoints(model, rig, 800, 0, family="classic")
+    w, c = coverage.coverage(kp_w), coverage.coverage(kp_c)
+    floors = {"arm_above_head": 0.10, "arms_crossed": 0.01, "hand_behind_back": 0.02, "hand_behind_head": 0.03,
+              "wide_stance_75cm": 0.04, "knee_over_90": 0.25, "both_knees_over_90": 0.12, "one_leg_lifted": 0.04,
+              "bent_forward_legs_vertical": 0.03, "torso_twist_over_40": 0.025}
+    for k, lo in floors.items():
+        assert w[k] >= lo, (k, w[k])
+    for k in ("arms_crossed", "hand_behind_back", "hand_behind_head", "bent_forward_legs_vertical",
+              "torso_twist_over_40"):
+        assert w[k] > 3 * c[k] + 0.005, (k, w[k], c[k])  # what the classic sampler (nearly) never made
+
+
+@pytest.mark.parametrize("template, predicate", [
+    ("arms_crossed", "arms_crossed"), ("hands_behind_back", "hand_behind_back"),
+    ("hands_behind_head", "hand_behind_head"), ("arms_overhead", "arm_above_head"),
+    ("turn", "torso_twist_over_40"), ("bend_toes", "bent_forward_legs_vertical"),
+    ("one_leg_front", "one_leg_lifted"), ("one_leg_back", "one_leg_lifted"), ("kneel_both", "knee_over_90"),
+    ("deep_crouch", "both_knees_over_90"), ("wide_stance_deep", "wide_stance_75cm"),
+])
+def test_each_new_template_makes_its_pose(model, rig, template, predicate):
+    kp, _ = posed_keypoints(model, rig, 40, 2, family="wide", templates=[template], bent_fraction=0.0)
+    assert coverage.coverage(kp)[predicate] >= 0.6
+
+
+def test_root_pitch_and_pelvis_twist_signs(model, rig):
+    ix = rig.bone_labels.index
+    j0 = joints(model, set_angle(rig))[0]
+    j1 = joints(model, set_angle(rig, root_pitch=60.0))[0]
+    h, f = ix("head"), ix("foot.L")
+    assert j1[h, 2] > j0[h, 2] + 0.2 and j1[f, 2] < j0[f, 2] - 0.2  # head forwards (+Z), feet backwards
+    # a pelvis twist turns both knees the same way round the vertical
+    fam = poses.FAMILIES["wide"]
+    a = {**neutral(rig), "root_pitch": 0.0}
+    rng = np.random.default_rng(0)
+    rec = poses._draw("t", replace(fam, templates={"t": {"pelvis_twist": (30.0, 30.0)}}), rng)
+    a.update(hip_rot_l=rec["hip_rot_l"] - 0.0, hip_rot_r=rec["hip_rot_r"])
+    assert rec["hip_rot_l"] - rec["hip_rot_r"] > 30.0  # +t on the left, -t on the right (mirrored convention)
+    jt = joints(model, poses.pose_tensor(rig, [a]))[0]
+    for s in "LR":
+        toe = ix(f"toe1-1.{s}")
+        d0, d1 = j0[toe] - j0[ix(f"foot.{s}")], jt[toe] - jt[ix(f"foot.{s}")]
+        turn = np.degrees(np.arctan2(d1[0], d1[2]) - np.arctan2(d0[0], d0[2]))
+        assert turn > 15.0, (s, turn)  # both feet turn towards +X (the same world direction)

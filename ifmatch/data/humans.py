@@ -1,9 +1,13 @@
 """Synthetic human bodies from anny: the stand-in for the paper's SURREAL training set (``ifmatch data humans``).
 
-Every body shares anny's mesh topology, so vertex index = ground-truth correspondence. Shapes come from
-anny's WHO-calibrated adult prior (``SimpleShapeDistribution``, morphological age 18-75), poses from
-:mod:`ifmatch.data.poses` (activity templates + 10% strongly bent bodies). Bodies are written in the canonical
-frame (Y up, facing +Z, +X the subject's left, metres) with the pelvis (anny's root joint) at the origin.
+Every body shares anny's mesh topology, so vertex index = ground-truth correspondence. A *family* names the
+shape and pose distributions (:mod:`ifmatch.data.shapes`, :mod:`ifmatch.data.pose_templates`): ``wide``
+(the default of ``ifmatch data humans``: anny's whole phenotype range, ages 18-80, wide activity templates,
+the open-world benchmark's region held out) or ``classic`` (ifmatch 0.1's bodies byte for byte: anny's
+WHO-calibrated adult prior, ages 18-75, the first activity templates; the default of :func:`make_humans` so
+that the notebooks and the demo are unchanged). 10% of the poses are strongly bent. Bodies are written in
+the canonical frame (Y up, facing +Z, +X the subject's left, metres) with the pelvis (anny's root joint) at
+the origin. The family is recorded in ``split.json`` and ``params.json``.
 
 Train and test bodies come from independent random streams: ``SeedSequence(seed).spawn(2)`` gives one
 stream per split, and each split stream spawns one shape and one pose stream. Their spawn keys are stored
@@ -18,17 +22,19 @@ import argparse
 import io as _io
 import json
 import os
+import time
 import zipfile
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import torch
 
-from ifmatch.data import poses
-from ifmatch.errors import InputError
+from ifmatch.data import pose_templates, poses, shapes
 from ifmatch.data.io import anny_to_canonical, atomic_write_bytes, save_mesh
-from ifmatch.data.rng import as_generator
+from ifmatch.data.shapes import ADULT_AGE_RANGE, sample_phenotypes
+from ifmatch.errors import InputError
 from ifmatch.paths import setup_anny_cache
 
 __all__ = [
@@ -45,7 +51,8 @@ __all__ = [
 ]
 
 DEFAULT_TOPOLOGY = "anny-noeyes-notongue"
-ADULT_AGE_RANGE = (18.0, 75.0)  # morphological age (years) of the adult shape prior
+FAMILIES: tuple[str, ...] = ("wide", "classic")  # body families (pose + shape) of ``ifmatch data humans``
+CLI_DEFAULT_FAMILY = "wide"
 MAX_INSIDE_FRACTION = 0.06  # bodies with more vertices inside themselves are rejected (~5% of draws)
 INSIDE_STRIDE = 7  # test every 7th vertex: ~8x faster, the fraction changes by < 0.005
 INSIDE_OFFSET = 0.002  # metres: vertices are pushed this far outwards before the winding-number test
@@ -68,7 +75,7 @@ _MODELS: dict[str, Any] = {}
 _KEYPOINT_WEIGHTS: dict[str, torch.Tensor] = {}
 
 
-def load_anny(topology: str = DEFAULT_TOPOLOGY) -> Any:
+def load_anny(topology: str = DEFAULT_TOPOLOGY, *, progress: bool = True) -> Any:
     """The anny full-body model for ``topology`` (local-ref poses, LBS skinning, float64), cached per process.
 
     The project's anny cache is used (:func:`ifmatch.paths.setup_anny_cache`); a topology whose cache is
@@ -262,52 +269,22 @@ def self_intersection_fraction(
 
 # ---------------------------------------------------------------------------------------------------------
 # Sampling
-def _shape_distribution(model: Any) -> Any:
-    from anny.shape_distribution import SimpleShapeDistribution
-
-    lo, hi = (torch.tensor(a, dtype=model.dtype) for a in ADULT_AGE_RANGE)
-    return SimpleShapeDistribution(model, morphological_age_distribution=torch.distributions.Uniform(lo, hi))
-
-
-def sample_phenotypes(model: Any, n: int, rng: np.random.Generator | int) -> tuple[np.ndarray, np.ndarray]:
-    """Adult phenotypes from anny's calibrated prior.
-
-    Parameters
-    ----------
-    model : anny model
-    n : number of bodies
-    rng : generator or seed (a torch seed is drawn from it; torch's global RNG state is left untouched)
-
-    Returns
-    -------
-    phenotypes : (n, 6) float64, columns in ``model.phenotype_labels`` order, values in [0, 1]
-    morphological_age : (n,) float64 years
-    """
-    rng = as_generator(rng)
-    dist = _shape_distribution(model)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(int(rng.integers(0, 2**63 - 1)))
-        age, ph = dist.sample(n)
-    cols = np.stack([ph[k].detach().double().cpu().numpy() for k in model.phenotype_labels], axis=1)
-    return np.clip(cols, 0.0, 1.0), age.detach().double().cpu().numpy()
-
-
 def _posed(model: Any, phenotypes: np.ndarray, pose: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     """Canonical-frame vertices (B, V, 3) and 21 keypoints (B, 21, 3), pelvis (root joint) at the origin."""
     kw = {k: torch.as_tensor(phenotypes[:, i], dtype=model.dtype) for i, k in enumerate(model.phenotype_labels)}
     with torch.no_grad():
         out = model(pose_parameters=pose.to(model.dtype), phenotype_kwargs=kw)
     verts = out["vertices"].double()
-    verts = verts - out["rest_bone_heads"][:, :1].double()  # the root joint is never rotated: it stays put
+    verts = verts - out["rest_bone_heads"][:, :1].double()  # the root joint only turns about itself: it stays put
     kp = torch.einsum("kv,bvd->bkd", keypoint_weights(model), verts)
     return anny_to_canonical(verts.numpy()), anny_to_canonical(kp.numpy())
 
 
-def _split_streams(seed: int) -> dict[str, dict[str, Any]]:
-    """Independent (shape, pose) SeedSequences for train and test, with their spawn keys."""
+def _split_streams(seed: int, splits: tuple[str, ...] = ("train", "test")) -> dict[str, dict[str, Any]]:
+    """Independent (shape, pose) SeedSequences per split, with their spawn keys."""
     root = np.random.SeedSequence(seed)
     out = {}
-    for split, ss in zip(("train", "test"), root.spawn(2)):
+    for split, ss in zip(splits, root.spawn(len(splits))):
         shape_ss, pose_ss = ss.spawn(2)
         out[split] = {
             "shape": shape_ss, "pose": pose_ss,
@@ -339,6 +316,144 @@ def _check_count(name: str, n: Any, minimum: int) -> int:
     return int(n)
 
 
+def check_family(family: Any) -> str:
+    """A body family name of :data:`FAMILIES` (``InputError`` otherwise)."""
+    if family not in FAMILIES:
+        raise InputError(f"unknown body family {family!r}; choose from {', '.join(FAMILIES)}")
+    return str(family)
+
+
+def check_out_dir(out: Path, overwrite: bool) -> None:
+    """Refuse an output path that is a file, or a non-empty folder unless ``overwrite``."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    if not overwrite and out.is_dir() and any(out.iterdir()):
+        raise InputError(f"{out}: folder is not empty (pass --overwrite to replace its bodies)")
+
+
+@dataclass
+class Bodies:
+    """Bodies drawn for one split (what :func:`draw_split` returns)."""
+
+    vertices: list[np.ndarray] = field(default_factory=list)  # (V, 3) each, canonical frame, metres
+    keypoints: list[np.ndarray] = field(default_factory=list)  # (21, 3) float32 each
+    records: list[dict[str, Any]] = field(default_factory=list)  # JSON-able: phenotype, age, pose, inside
+    rejected: int = 0
+    rejected_by_template: dict[str, int] = field(default_factory=dict)
+    drawn_by_template: dict[str, int] = field(default_factory=dict)
+
+
+def draw_split(
+    model: Any, rig: poses.PoseRig, faces: np.ndarray, n: int, streams: Mapping[str, Any], family: str, *,
+    bent_fraction: float | None, max_inside_fraction: float, max_rounds: int, on_body: Any = None,
+    label: str = "bodies", pose_family: str | None = None, shape_family: str | None = None,
+) -> Bodies:
+    """Draw ``n`` bodies of a family from one split's (shape, pose) streams, rejecting self-intersecting ones.
+
+    Parameters
+    ----------
+    model, rig, faces : anny model, its :class:`~ifmatch.data.poses.PoseRig`, (F, 3) faces
+    n : number of bodies
+    streams : {"shape": SeedSequence, "pose": SeedSequence}
+    family : body family (pose and shape family of the same name unless ``pose_family`` / ``shape_family``)
+    bent_fraction : fraction of ``bent`` poses (None: the pose family's)
+    max_inside_fraction : bodies with a larger :func:`self_intersection_fraction` are redrawn
+    max_rounds : batches of redraws before giving up (``InputError``)
+    on_body : called once per accepted body (a progress bar's ``update``)
+    label : the split's name in error messages
+    """
+    shape_rng = np.random.default_rng(streams["shape"])
+    pose_rng = np.random.default_rng(streams["pose"])
+    out = Bodies()
+    for _ in range(max_rounds):
+        if len(out.records) == n:
+            return out
+        want = min(BATCH, n - len(out.records))
+        ph, age = shapes.sample_shapes(model, want, shape_rng, shape_family or family)
+        pose, recs = poses.sample_poses(rig, want, pose_rng, bent_fraction=bent_fraction, dtype=model.dtype,
+                                        family=pose_family or family)
+        verts, kps = _posed(model, ph, pose)
+        for b in range(want):
+            inside = self_intersection_fraction(verts[b], faces, stride=INSIDE_STRIDE)
+            tname = recs[b]["template"]
+            out.drawn_by_template[tname] = out.drawn_by_template.get(tname, 0) + 1
+            if inside > max_inside_fraction:
+                out.rejected += 1
+                out.rejected_by_template[tname] = out.rejected_by_template.get(tname, 0) + 1
+                continue
+            out.vertices.append(verts[b])
+            out.keypoints.append(kps[b].astype(np.float32))
+            out.records.append({
+                "phenotype": {k: float(ph[b, i]) for i, k in enumerate(model.phenotype_labels)},
+                "morphological_age": float(age[b]), "pose": recs[b], "inside_fraction": inside,
+            })
+            if on_body is not None:
+                on_body(1)
+            if len(out.records) == n:
+                return out
+    if len(out.records) == n:
+        return out
+    raise InputError(
+        f"{label}: only {len(out.records)} of {n} bodies passed the self-intersection test "
+        f"(max_inside_fraction={max_inside_fraction}); raise it"
+    )
+
+
+def _params(family: str, seed: int, topology: str, model: Any, n_faces: int, streams: dict, bent_fraction: float | None,
+            max_inside_fraction: float, rejected: dict, bodies: list) -> dict[str, Any]:
+    """The ``params.json`` record (classic keeps ifmatch 0.1's keys and values; ``family`` is added)."""
+    import anny
+
+    fam = poses.get_family(family)
+    bent_fraction = fam.bent_fraction if bent_fraction is None else float(bent_fraction)
+    if family == "classic":
+        shape_prior = {"name": "anny.shape_distribution.SimpleShapeDistribution",
+                       "morphological_age_range": list(shapes.ADULT_AGE_RANGE)}
+        pose_sampler = {"templates": list(poses.DEFAULT_TEMPLATES), "bent_fraction": float(bent_fraction),
+                        "noise_deg": poses.NOISE_DEG, "joint_ranges": poses.JOINT_RANGES}
+    else:
+        shape_prior = {"name": family, "description": shapes.SHAPE_FAMILY_NOTES[family],
+                       "morphological_age_range": list(shapes.WIDE_AGE_RANGE),
+                       "held_out_block": {k: list(v) for k, v in shapes.HELD_OUT_SHAPE.items()},
+                       "held_out_margin": shapes.HELD_OUT_MARGIN}
+        pose_sampler = {**fam.describe(), "bent_fraction": bent_fraction,
+                        "held_out_boxes": dict(pose_templates.HELD_OUT_BOXES)}
+    return {
+        "seed": seed,
+        "family": family,
+        "topology": topology,
+        "anny_version": anny.__version__,
+        "n_vertices": int(len(model.template_vertices)),
+        "n_faces": int(n_faces),
+        "frame": "canonical: Y up, facing +Z, +X subject's left, metres; anny (x, y, z) -> (x, z, -y); "
+                 "root joint (pelvis) at the origin",
+        "skinning_method": "lbs",
+        "pose_parameterization": "local-ref",
+        "shape_prior": shape_prior,
+        "template": {"phenotype": dict(TEMPLATE_PHENOTYPE), "pose": "rest (anny A-pose)"},
+        "pose_sampler": pose_sampler,
+        "self_intersection": {"max_inside_fraction": max_inside_fraction, "offset_m": INSIDE_OFFSET,
+                              "vertex_stride": INSIDE_STRIDE, "rejected": rejected},
+        "streams": {split: streams[split]["keys"] for split in ("train", "test")},
+        "keypoint_labels": list(KEYPOINT_LABELS),
+        "bodies": bodies,
+    }
+
+
+def write_template(model: Any, rig: poses.PoseRig, faces: np.ndarray, path: Path) -> None:
+    """The template body: mean adult phenotype, rest (A-)pose, canonical frame."""
+    tmpl_ph = np.array([[TEMPLATE_PHENOTYPE[k] for k in model.phenotype_labels]])
+    tv, _ = _posed(model, tmpl_ph, torch.eye(4, dtype=model.dtype).expand(1, rig.bone_count, 4, 4))
+    save_mesh(path, tv[0], faces)
+
+
+def _remove_stale_meshes(folder: Path, keep: set[str]) -> None:
+    """Delete ``tr_reg_*.ply`` files of an earlier data set that the new one does not rewrite."""
+    for p in folder.glob("tr_reg_*.ply"):
+        if p.stem not in keep:
+            p.unlink()
+
+
 def make_humans(
     out_dir: str | os.PathLike,
     n_train: int,
@@ -346,43 +461,48 @@ def make_humans(
     seed: int,
     topology: str = DEFAULT_TOPOLOGY,
     *,
+    family: str = "classic",
     progress: bool = True,
-    bent_fraction: float = 0.1,
+    bent_fraction: float | None = None,
     max_inside_fraction: float = MAX_INSIDE_FRACTION,
     max_rounds: int = 50,
+    overwrite: bool = True,
 ) -> dict[str, Any]:
     """Write a synthetic human data set (layout in DEVELOPING.md, "ifmatch data humans").
 
     Parameters
     ----------
-    out_dir : output folder (created; existing files of the same names are replaced)
+    out_dir : output folder (created)
     n_train, n_test : numbers of bodies (``tr_reg_000`` .. train first, then test)
-    seed : non-negative integer; same seed and arguments => byte-identical files
+    seed : non-negative integer; same seed, family and arguments => byte-identical files
     topology : anny topology (default the watertight 13,348-vertex ``anny-noeyes-notongue``)
+    family : ``classic`` (default of this function: ifmatch 0.1's bodies, byte for byte) or ``wide`` (the
+        default of ``ifmatch data humans``); see :mod:`ifmatch.data.pose_templates` and
+        :mod:`ifmatch.data.shapes`
     progress : show a tqdm bar
-    bent_fraction : fraction of strongly bent poses per split
+    bent_fraction : fraction of strongly bent poses per split (None: the family's, 0.1)
     max_inside_fraction : reject bodies with a larger :func:`self_intersection_fraction`
-    max_rounds : give up (InputError) when a split still lacks bodies after this many redraw rounds
+    max_rounds : give up (InputError) when a split still lacks bodies after this many redraw batches
+    overwrite : replace the bodies of a non-empty ``out_dir`` (its other ``tr_reg_*.ply`` are deleted);
+        False refuses a non-empty folder
 
     Returns
     -------
-    dict: ``out_dir``, ``train``/``test`` name lists, ``rejected`` (per split), ``seconds``,
-    ``bodies_per_second``.
+    dict: ``out_dir``, ``family``, ``train``/``test`` name lists, ``rejected`` (per split),
+    ``rejected_by_template`` / ``drawn_by_template`` (both splits), ``seconds``, ``bodies_per_second``.
     """
-    import time
-
     from tqdm.auto import tqdm
 
     n_train = _check_count("n_train", n_train, 1)
     n_test = _check_count("n_test", n_test, 0)
     seed = _check_count("seed", seed, 0)
-    if not 0.0 <= float(bent_fraction) <= 1.0:
+    family = check_family(family)
+    if bent_fraction is not None and not 0.0 <= float(bent_fraction) <= 1.0:
         raise InputError(f"bent_fraction must lie in [0, 1], got {bent_fraction}")
     t0 = time.perf_counter()
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder")
-    model = load_anny(topology)
+    check_out_dir(out, overwrite)
+    model = load_anny(topology, progress=progress)
     try:
         prune_anny_cache(models=[model])
     except OSError:
@@ -390,89 +510,42 @@ def make_humans(
     rig = poses.PoseRig.from_model(model)
     faces = model.get_triangular_faces().cpu().numpy().astype(np.int64)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
-
-    # template: mean adult phenotype, rest (A-)pose
-    tmpl_ph = np.array([[TEMPLATE_PHENOTYPE[k] for k in model.phenotype_labels]])
-    tv, _ = _posed(model, tmpl_ph, torch.eye(4, dtype=model.dtype).expand(1, rig.bone_count, 4, 4))
-    save_mesh(out / "template.ply", tv[0], faces)
+    write_template(model, rig, faces, out / "template.ply")
 
     streams = _split_streams(seed)
     counts = {"train": n_train, "test": n_test}
     names = {"train": [f"tr_reg_{i:03d}" for i in range(n_train)],
              "test": [f"tr_reg_{i:03d}" for i in range(n_train, n_train + n_test)]}
-    keypoints: dict[str, np.ndarray] = {}
-    bodies: list[dict[str, Any]] = []
-    rejected = {"train": 0, "test": 0}
     bar = tqdm(total=n_train + n_test, desc="anny bodies", unit="body", disable=not progress)
+    keypoints: dict[str, np.ndarray] = {}
+    records: list[dict[str, Any]] = []
+    stats = {"rejected": {}, "rejected_by_template": {}, "drawn_by_template": {}}
     for split in ("train", "test"):
-        shape_rng = np.random.default_rng(streams[split]["shape"])
-        pose_rng = np.random.default_rng(streams[split]["pose"])
-        done = 0
-        rounds = 0
-        while done < counts[split]:
-            rounds += 1
-            if rounds > max_rounds:
-                raise InputError(
-                    f"{split}: only {done} of {counts[split]} bodies passed the self-intersection test "
-                    f"(max_inside_fraction={max_inside_fraction}); raise it"
-                )
-            want = min(BATCH, counts[split] - done)
-            ph, age = sample_phenotypes(model, want, shape_rng)
-            pose, recs = poses.sample_poses(rig, want, pose_rng, bent_fraction=bent_fraction, dtype=model.dtype)
-            verts, kps = _posed(model, ph, pose)
-            for b in range(want):
-                inside = self_intersection_fraction(verts[b], faces, stride=INSIDE_STRIDE)
-                if inside > max_inside_fraction:
-                    rejected[split] += 1
-                    continue
-                name = names[split][done]
-                save_mesh(out / "meshes" / f"{name}.ply", verts[b], faces)
-                keypoints[name] = kps[b].astype(np.float32)
-                bodies.append({
-                    "name": name, "split": split,
-                    "phenotype": {k: float(ph[b, i]) for i, k in enumerate(model.phenotype_labels)},
-                    "morphological_age": float(age[b]),
-                    "pose": recs[b],
-                    "inside_fraction": inside,
-                })
-                done += 1
-                bar.update(1)
-                if done == counts[split]:
-                    break
+        got = draw_split(model, rig, faces, counts[split], streams[split], family, bent_fraction=bent_fraction,
+                         max_inside_fraction=max_inside_fraction, max_rounds=max_rounds, on_body=bar.update,
+                         label=split)
+        for name, v, k, rec in zip(names[split], got.vertices, got.keypoints, got.records):
+            save_mesh(out / "meshes" / f"{name}.ply", v, faces)
+            keypoints[name] = k
+            records.append({"name": name, "split": split, **rec})
+        stats["rejected"][split] = got.rejected
+        for key in ("rejected_by_template", "drawn_by_template"):
+            for t, c in getattr(got, key).items():
+                stats[key][t] = stats[key].get(t, 0) + c
     bar.close()
 
     atomic_write_bytes(out / "keypoints.npz", _npz_bytes(keypoints))
-    atomic_write_bytes(out / "split.json", _json_bytes(
-        {"train": names["train"], "test": names["test"], "topology": topology, "seed": seed}))
-    import anny
-
-    params = {
-        "seed": seed,
-        "topology": topology,
-        "anny_version": anny.__version__,
-        "n_vertices": int(verts.shape[1]),
-        "n_faces": int(len(faces)),
-        "frame": "canonical: Y up, facing +Z, +X subject's left, metres; anny (x, y, z) -> (x, z, -y); "
-                 "root joint (pelvis) at the origin",
-        "skinning_method": "lbs",
-        "pose_parameterization": "local-ref",
-        "shape_prior": {"name": "anny.shape_distribution.SimpleShapeDistribution",
-                        "morphological_age_range": list(ADULT_AGE_RANGE)},
-        "template": {"phenotype": dict(TEMPLATE_PHENOTYPE), "pose": "rest (anny A-pose)"},
-        "pose_sampler": {"templates": list(poses.DEFAULT_TEMPLATES), "bent_fraction": float(bent_fraction),
-                         "noise_deg": poses.NOISE_DEG, "joint_ranges": poses.JOINT_RANGES},
-        "self_intersection": {"max_inside_fraction": max_inside_fraction, "offset_m": INSIDE_OFFSET,
-                              "vertex_stride": INSIDE_STRIDE,
-                              "rejected": rejected},
-        "streams": {split: streams[split]["keys"] for split in ("train", "test")},
-        "keypoint_labels": list(KEYPOINT_LABELS),
-        "bodies": bodies,
-    }
+    split_json = {"train": names["train"], "test": names["test"], "topology": topology, "seed": seed,
+                  "family": family}
+    atomic_write_bytes(out / "split.json", _json_bytes(split_json))
+    params = _params(family, seed, topology, model, len(faces), streams, bent_fraction, max_inside_fraction,
+                     stats["rejected"], records)
     atomic_write_bytes(out / "params.json", _json_bytes(params))
+    _remove_stale_meshes(out / "meshes", set(names["train"]) | set(names["test"]))
     seconds = time.perf_counter() - t0
     return {
-        "out_dir": str(out), "train": names["train"], "test": names["test"], "rejected": rejected,
-        "seconds": seconds, "bodies_per_second": (n_train + n_test) / seconds,
+        "out_dir": str(out), "family": family, "train": names["train"], "test": names["test"],
+        **stats, "seconds": seconds, "bodies_per_second": (n_train + n_test) / seconds,
     }
 
 
@@ -480,26 +553,33 @@ def make_humans(
 # Command line
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``ifmatch data humans`` (shared with ``data_scripts/make_humans.py``)."""
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--n-train", type=int, required=True, metavar="N", help="number of training bodies")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; must be empty unless "
+                   "--overwrite)")
+    p.add_argument("--n-train", type=int, required=True, metavar="N", help="number of training bodies (>= 1)")
     p.add_argument("--n-test", type=int, default=0, metavar="M",
                    help="number of held-out test bodies (independent shape and pose stream; default 0)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
-                   help="random seed; the same seed gives byte-identical files (default 0)")
+                   help="random seed (>= 0); the same seed and family give byte-identical files (default 0)")
+    p.add_argument("--family", default=CLI_DEFAULT_FAMILY, metavar="F",
+                   help=f"body family: {' or '.join(FAMILIES)} (default {CLI_DEFAULT_FAMILY}: wide poses "
+                        "and shapes, the open-world benchmark's region held out; classic: ifmatch 0.1's "
+                        "sampler, byte for byte)")
     p.add_argument("--topology", default=DEFAULT_TOPOLOGY, metavar="T",
                    help=f"anny mesh topology (default {DEFAULT_TOPOLOGY}, 13,348 vertices, watertight; "
                         "notoes_collapse10pc has 1,229 vertices)")
-    p.add_argument("--bent-fraction", type=float, default=0.1, metavar="F",
+    p.add_argument("--bent-fraction", type=float, default=None, metavar="F",
                    help="fraction of strongly bent poses (default 0.1, as in the paper)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the bodies of a non-empty --out folder (its other tr_reg_*.ply are deleted)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def run_cli(args: argparse.Namespace) -> int:
     """Entry point of ``ifmatch data humans``."""
-    res = make_humans(args.out, args.n_train, args.n_test, args.seed, args.topology,
-                      progress=not args.no_progress, bent_fraction=args.bent_fraction)
-    print(f"wrote {len(res['train'])} train + {len(res['test'])} test bodies to {res['out_dir']} "
-          f"({res['bodies_per_second']:.1f} bodies/s, rejected {sum(res['rejected'].values())})")
+    res = make_humans(args.out, args.n_train, args.n_test, args.seed, args.topology, family=args.family,
+                      progress=not args.no_progress, bent_fraction=args.bent_fraction, overwrite=args.overwrite)
+    print(f"wrote {len(res['train'])} train + {len(res['test'])} test bodies ({res['family']} family) to "
+          f"{res['out_dir']} ({res['bodies_per_second']:.1f} bodies/s, rejected {sum(res['rejected'].values())})")
     return 0
 
 
@@ -510,8 +590,11 @@ def add_cli(subparsers: Any) -> None:
         help="synthetic anny bodies with dense ground-truth correspondence (the SURREAL stand-in)",
         description="Write synthetic human bodies (shared topology: vertex index = correspondence): "
                     "template.ply, meshes/tr_reg_NNN.ply (train, then test), keypoints.npz, split.json, "
-                    "params.json. Shapes from anny's adult prior, poses from activity templates plus 10%% "
-                    "strongly bent bodies; canonical frame (Y up, facing +Z, metres).",
+                    "params.json. Family 'wide' (default): shapes across anny's whole phenotype range (ages "
+                    "18-80), poses from activity templates (turns, crossed arms, arms overhead, hands behind "
+                    "back/head, crouches, kneeling, one leg, bending forward, per-body-part mixes) plus 10% "
+                    "strongly bent bodies; family 'classic': ifmatch 0.1's bodies. Canonical frame (Y up, "
+                    "facing +Z, metres).",
     )
     add_arguments(p)
     p.set_defaults(func=run_cli)

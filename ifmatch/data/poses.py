@@ -43,13 +43,14 @@ Side-specific DOFs end in ``_l`` / ``_r`` (e.g. ``knee_flex_l``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from ifmatch.data.rng import as_generator
+from ifmatch.data import pose_templates as T
 from ifmatch.errors import InputError
 
 __all__ = [
@@ -66,35 +67,10 @@ __all__ = [
 ]
 
 # ---------------------------------------------------------------------------------------------------------
-# Degrees of freedom and limits (degrees). Limits are generous but anatomical: no hyperextended knee or
-# elbow, no arm through the torso.
-SIDED_DOFS: dict[str, tuple[float, float]] = {
-    "hip_flex": (-30.0, 125.0),
-    "hip_abd": (-20.0, 65.0),
-    "hip_rot": (-35.0, 35.0),
-    "knee_flex": (0.0, 150.0),
-    "ankle_flex": (-30.0, 50.0),
-    "ankle_inv": (-20.0, 20.0),
-    "clav_elev": (-10.0, 30.0),
-    "clav_prot": (-15.0, 20.0),
-    "sh_elev": (0.0, 178.0),
-    "sh_plane": (-40.0, 110.0),
-    "sh_twist": (-70.0, 70.0),
-    "elbow_flex": (0.0, 145.0),
-    "wrist_flex": (-60.0, 60.0),
-    "wrist_dev": (-20.0, 25.0),
-}
-MIDLINE_DOFS: dict[str, tuple[float, float]] = {
-    "spine_flex": (-30.0, 95.0),
-    "spine_lat": (-40.0, 40.0),
-    "spine_twist": (-50.0, 50.0),
-    "neck_flex": (-40.0, 50.0),
-    "neck_lat": (-30.0, 30.0),
-    "neck_twist": (-60.0, 60.0),
-    "head_flex": (-20.0, 30.0),
-    "head_lat": (-15.0, 15.0),
-    "head_twist": (-20.0, 20.0),
-}
+# Degrees of freedom and limits (degrees) of the classic family (the tables live in pose_templates.py).
+# Limits are generous but anatomical: no hyperextended knee or elbow, no arm through the torso.
+SIDED_DOFS: dict[str, tuple[float, float]] = T.CLASSIC_SIDED_DOFS
+MIDLINE_DOFS: dict[str, tuple[float, float]] = T.CLASSIC_MIDLINE_DOFS
 JOINT_RANGES: dict[str, tuple[float, float]] = {
     **{f"{k}_{s}": v for k, v in SIDED_DOFS.items() for s in ("l", "r")},
     **MIDLINE_DOFS,
@@ -102,122 +78,9 @@ JOINT_RANGES: dict[str, tuple[float, float]] = {
 ALL_DOFS: tuple[str, ...] = tuple(JOINT_RANGES)
 
 # Body-part groups, used by the "mix" template (legs from one activity, arms from another, ...).
-GROUPS: dict[str, tuple[str, ...]] = {
-    "legs": ("hip_flex", "hip_abd", "hip_rot", "knee_flex", "ankle_flex", "ankle_inv"),
-    "arms": ("clav_elev", "clav_prot", "sh_elev", "sh_plane", "sh_twist", "elbow_flex", "wrist_flex", "wrist_dev"),
-    "torso": tuple(MIDLINE_DOFS),
-}
-
-# Relaxed standing: the range every template starts from for the DOFs it does not set.
-NEUTRAL: dict[str, tuple[float, float]] = {
-    "hip_flex": (-5.0, 10.0),
-    "hip_abd": (0.0, 10.0),
-    "hip_rot": (-10.0, 10.0),
-    "knee_flex": (0.0, 10.0),
-    "ankle_flex": (-5.0, 10.0),
-    "ankle_inv": (-5.0, 5.0),
-    "clav_elev": (-5.0, 5.0),
-    "clav_prot": (-5.0, 5.0),
-    "sh_elev": (12.0, 50.0),
-    "sh_plane": (-10.0, 30.0),
-    "sh_twist": (-20.0, 20.0),
-    "elbow_flex": (5.0, 40.0),
-    "wrist_flex": (-15.0, 15.0),
-    "wrist_dev": (-5.0, 5.0),
-    "spine_flex": (-5.0, 8.0),
-    "spine_lat": (-5.0, 5.0),
-    "spine_twist": (-8.0, 8.0),
-    "neck_flex": (-10.0, 15.0),
-    "neck_lat": (-8.0, 8.0),
-    "neck_twist": (-15.0, 15.0),
-    "head_flex": (-5.0, 10.0),
-    "head_lat": (-5.0, 5.0),
-    "head_twist": (-5.0, 5.0),
-}
-
-# Activity templates: DOF -> (lo, hi). A key without side suffix applies to both sides (drawn independently);
-# ``_l`` / ``_r`` keys are side-specific, and a template with ``"mirror": True`` swaps the sides half the time.
-TEMPLATES: dict[str, dict[str, Any]] = {
-    "stand": {},
-    "walk": {
-        "mirror": True,
-        "hip_flex_l": (10.0, 35.0), "hip_flex_r": (-25.0, -5.0),
-        "knee_flex_l": (0.0, 25.0), "knee_flex_r": (5.0, 60.0),
-        "ankle_flex_r": (-5.0, 25.0),
-        "sh_plane": (60.0, 95.0), "sh_elev_l": (0.0, 30.0), "sh_elev_r": (5.0, 35.0),
-        "elbow_flex": (10.0, 45.0), "spine_twist": (-10.0, 10.0),
-    },
-    "run": {
-        "mirror": True,
-        "hip_flex_l": (40.0, 80.0), "hip_flex_r": (-30.0, -5.0),
-        "knee_flex_l": (50.0, 110.0), "knee_flex_r": (20.0, 100.0),
-        "ankle_flex": (-10.0, 35.0),
-        "sh_plane": (50.0, 100.0), "sh_elev_l": (5.0, 40.0), "sh_elev_r": (15.0, 60.0),
-        "elbow_flex": (70.0, 110.0), "spine_flex": (5.0, 20.0), "spine_twist": (-15.0, 15.0),
-    },
-    "sit": {
-        "hip_flex": (75.0, 100.0), "hip_abd": (0.0, 25.0), "knee_flex": (70.0, 110.0),
-        "ankle_flex": (-10.0, 20.0), "spine_flex": (-5.0, 20.0),
-        "sh_elev": (15.0, 45.0), "sh_plane": (20.0, 70.0), "elbow_flex": (20.0, 80.0),
-    },
-    "crouch": {
-        "hip_flex": (95.0, 120.0), "hip_abd": (10.0, 35.0), "knee_flex": (110.0, 145.0),
-        "ankle_flex": (-30.0, -10.0), "spine_flex": (15.0, 40.0), "neck_flex": (-30.0, 0.0),
-        "sh_elev": (20.0, 60.0), "sh_plane": (40.0, 90.0), "elbow_flex": (20.0, 90.0),
-    },
-    "arms_up": {
-        "sh_elev": (140.0, 178.0), "sh_plane": (-10.0, 60.0), "clav_elev": (5.0, 25.0),
-        "elbow_flex": (0.0, 40.0), "neck_flex": (-25.0, 5.0),
-    },
-    "kick": {
-        "mirror": True,
-        "hip_flex_l": (50.0, 100.0), "hip_abd_l": (-5.0, 25.0), "knee_flex_l": (0.0, 40.0),
-        "ankle_flex_l": (0.0, 40.0), "hip_flex_r": (-15.0, 10.0), "knee_flex_r": (0.0, 25.0),
-        "spine_flex": (-20.0, 5.0), "sh_elev": (30.0, 90.0), "sh_plane": (-20.0, 60.0),
-        "elbow_flex": (10.0, 90.0),
-    },
-    "bend": {
-        "spine_flex": (35.0, 75.0), "hip_flex": (20.0, 70.0), "knee_flex": (0.0, 30.0),
-        "neck_flex": (-30.0, 15.0), "sh_elev": (20.0, 100.0), "sh_plane": (40.0, 100.0),
-        "elbow_flex": (0.0, 60.0),
-    },
-    "arms_spread": {
-        "sh_elev": (75.0, 110.0), "sh_plane": (-15.0, 20.0), "elbow_flex": (0.0, 20.0),
-        "sh_twist": (-30.0, 30.0),
-    },
-    "wide_arms": {
-        "sh_elev": (50.0, 150.0), "sh_plane": (-30.0, 100.0), "elbow_flex": (0.0, 100.0),
-        "clav_elev": (0.0, 20.0), "sh_twist": (-50.0, 50.0), "hip_abd": (5.0, 25.0),
-    },
-    "wide_stance": {
-        "hip_abd": (25.0, 50.0), "hip_rot": (-25.0, 10.0), "knee_flex": (0.0, 45.0),
-        "ankle_inv": (-20.0, 5.0), "spine_lat": (-10.0, 10.0),
-        "sh_elev": (15.0, 100.0), "sh_plane": (-20.0, 60.0),
-    },
-    "twist": {
-        "spine_twist": (-50.0, 50.0), "neck_twist": (-45.0, 45.0), "spine_lat": (-20.0, 20.0),
-        "spine_flex": (-10.0, 30.0), "hip_rot": (-25.0, 25.0),
-        "sh_elev": (20.0, 110.0), "sh_plane": (-30.0, 100.0), "elbow_flex": (10.0, 110.0),
-    },
-    "kneel": {
-        "mirror": True,
-        "hip_flex_l": (-10.0, 25.0), "knee_flex_l": (95.0, 140.0), "ankle_flex_l": (20.0, 50.0),
-        "hip_flex_r": (-10.0, 100.0), "knee_flex_r": (80.0, 140.0), "ankle_flex_r": (-10.0, 50.0),
-        "spine_flex": (-10.0, 30.0), "sh_elev": (15.0, 90.0), "sh_plane": (0.0, 80.0),
-        "elbow_flex": (10.0, 100.0),
-    },
-    # "mix": legs, arms and torso each from a different random template (handled in sample_angles).
-    "mix": {},
-    # Strongly bent bodies (the paper's 10% "bent" humans): big spine bends, arbitrary limbs.
-    "bent": {
-        "spine_flex": (45.0, 95.0), "spine_lat": (-40.0, 40.0), "spine_twist": (-45.0, 45.0),
-        "neck_flex": (-40.0, 50.0), "neck_lat": (-30.0, 30.0), "neck_twist": (-45.0, 45.0),
-        "hip_flex": (-20.0, 120.0), "hip_abd": (-10.0, 55.0), "hip_rot": (-30.0, 30.0),
-        "knee_flex": (0.0, 140.0), "ankle_flex": (-25.0, 45.0),
-        "sh_elev": (10.0, 175.0), "sh_plane": (-30.0, 105.0), "sh_twist": (-60.0, 60.0),
-        "elbow_flex": (0.0, 140.0), "wrist_flex": (-50.0, 50.0),
-    },
-}
+GROUPS: dict[str, tuple[str, ...]] = T.CLASSIC_GROUPS
+NEUTRAL: dict[str, tuple[float, float]] = T.NEUTRAL
+TEMPLATES: dict[str, dict[str, Any]] = T.CLASSIC_TEMPLATES
 DEFAULT_TEMPLATES: tuple[str, ...] = tuple(k for k in TEMPLATES if k != "bent")
 MIX_SOURCES: tuple[str, ...] = tuple(k for k in TEMPLATES if k not in ("mix", "bent"))
 
@@ -369,6 +232,8 @@ def rotations_from_angles(rig: PoseRig, angles: Mapping[str, float]) -> dict[str
         f, lat, tw = (angles[f"{prefix}_{k}"] for k in ("flex", "lat", "twist"))
         for bone, w in bones:
             rots[bone] = _axis_angle(_Z, w * tw) @ _axis_angle(_Y, w * lat) @ _axis_angle(_X, w * f)
+    if "root_pitch" in angles:  # wide family: the whole body pitches forwards about the pelvis
+        rots["root"] = _axis_angle(_X, angles["root_pitch"])
     return rots
 
 
@@ -398,24 +263,130 @@ def pose_tensor(
 
 
 # ---------------------------------------------------------------------------------------------------------
+# Families
+@dataclass(frozen=True)
+class PoseFamily:
+    """A named, versioned pose distribution (tables in :mod:`ifmatch.data.pose_templates`).
+
+    Attributes
+    ----------
+    name : str
+    limits : DOF -> (lo, hi) degrees; every drawn angle is clipped to these (the DOF order is the draw order)
+    neutral : base DOF -> (lo, hi), the range of a DOF a template does not set
+    templates : template name -> {DOF or base DOF: (lo, hi), "mirror": bool, couplings}
+    groups : body-part group -> base DOFs (a group named ``*_l`` / ``*_r`` holds that side only), for ``mix``
+    mix_sources : the templates a ``mix`` draws its parts from
+    weights : default template name -> sampling weight
+    bent_fraction : default fraction of ``bent`` poses
+    exclude : poses for which it is true are redrawn (the held-out region), or None
+    require : poses for which it is false are redrawn, or None
+    """
+
+    name: str
+    limits: Mapping[str, tuple[float, float]]
+    neutral: Mapping[str, tuple[float, float]]
+    templates: Mapping[str, Mapping[str, Any]]
+    groups: Mapping[str, tuple[str, ...]]
+    mix_sources: tuple[str, ...]
+    weights: Mapping[str, float]
+    bent_fraction: float
+    exclude: Callable[[Mapping[str, float]], bool] | None = None
+    require: Callable[[Mapping[str, float]], bool] | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @property
+    def dofs(self) -> tuple[str, ...]:
+        if "dofs" not in self._cache:
+            self._cache["dofs"] = tuple(self.limits)
+        return self._cache["dofs"]
+
+    def bounds(self, template: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) arrays in :attr:`dofs` order: of a template's ranges, or the limits (``None``)."""
+        key = ("bounds", template)
+        if key not in self._cache:
+            ranges = self.limits if template is None else _template_ranges(template, self)
+            self._cache[key] = tuple(np.array([ranges[d][i] for d in self.dofs]) for i in (0, 1))
+        return self._cache[key]
+
+    def group_of(self, dof: str) -> str:
+        base, side = (dof[:-2], dof[-1]) if dof.endswith(("_l", "_r")) else (dof, "")
+        for g, members in self.groups.items():
+            g_side = g[-1] if g.endswith(("_l", "_r")) else ""
+            if base in members and g_side in ("", side):
+                return g
+        raise KeyError(dof)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able summary (stored in ``params.json``)."""
+        return {"family": self.name, "templates": list(self.weights), "weights": dict(self.weights),
+                "bent_fraction": self.bent_fraction, "noise_deg": NOISE_DEG, "joint_ranges": dict(self.limits),
+                "held_out_region_excluded": self.exclude is not None,
+                "held_out_region_required": self.require is not None}
+
+
+def _sided(d: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    return {f"{k}_{s}": v for k, v in d.items() for s in ("l", "r")}
+
+
+FAMILIES: dict[str, PoseFamily] = {
+    "classic": PoseFamily(
+        "classic", JOINT_RANGES, NEUTRAL, TEMPLATES, GROUPS, MIX_SOURCES,
+        {k: 1.0 for k in DEFAULT_TEMPLATES}, 0.1,
+    ),
+    "wide": PoseFamily(
+        "wide", {**_sided(T.WIDE_SIDED_DOFS), **T.WIDE_MIDLINE_DOFS}, T.WIDE_NEUTRAL, T.WIDE_TEMPLATES,
+        T.WIDE_GROUPS, tuple(k for k in T.WIDE_TEMPLATES if k not in ("mix", "bent")), T.WIDE_WEIGHTS, 0.1,
+        exclude=T.in_held_out_region,
+    ),
+    "open_world": PoseFamily(
+        "open_world", {**_sided(T.WIDE_SIDED_DOFS), **T.WIDE_MIDLINE_DOFS}, T.WIDE_NEUTRAL,
+        T.OPEN_WORLD_TEMPLATES, T.WIDE_GROUPS, (), {k: 1.0 for k in T.OPEN_WORLD_TEMPLATES}, 0.0,
+        require=T.in_held_out_region,
+    ),
+}
+DEFAULT_FAMILY = "classic"  # of the Python API; ``ifmatch data humans`` defaults to "wide"
+MAX_REDRAWS = 1000
+
+
+def get_family(family: str | PoseFamily) -> PoseFamily:
+    """A :class:`PoseFamily` from its name (:data:`FAMILIES`)."""
+    if isinstance(family, PoseFamily):
+        return family
+    if family not in FAMILIES:
+        raise InputError(f"unknown pose family {family!r}; choose from {', '.join(FAMILIES)}")
+    return FAMILIES[family]
+
+
+# ---------------------------------------------------------------------------------------------------------
 # Sampling
-def _template_ranges(name: str) -> dict[str, tuple[float, float]]:
+def _template_ranges(name: str, fam: PoseFamily) -> dict[str, tuple[float, float]]:
     """Full DOF -> (lo, hi) for one template (neutral ranges where the template is silent)."""
-    t = TEMPLATES[name]
+    t = fam.templates[name]
     ranges: dict[str, tuple[float, float]] = {}
-    for dof in ALL_DOFS:
+    for dof in fam.dofs:
         base = dof[:-2] if dof.endswith(("_l", "_r")) else dof
-        ranges[dof] = t.get(dof, t.get(base, NEUTRAL[base]))
+        ranges[dof] = t.get(dof, t.get(base, fam.neutral[base]))
     return ranges
 
 
-def _draw(ranges: Mapping[str, tuple[float, float]], rng: np.random.Generator) -> dict[str, float]:
-    return {dof: float(rng.uniform(*ranges[dof])) for dof in ALL_DOFS}
+def _draw(name: str, fam: PoseFamily, rng: np.random.Generator) -> dict[str, float]:
+    """One uniform draw of a template's ranges, then its couplings (``pelvis_twist``, ``root_pitch_from_hips``)."""
+    lo, hi = fam.bounds(name)
+    a = dict(zip(fam.dofs, rng.uniform(lo, hi).tolist()))  # the same stream as one scalar draw per DOF
+    t = fam.templates[name]
+    if "pelvis_twist" in t:  # both thighs turn the same way in the world: the right side's rotation is mirrored
+        tw = float(rng.uniform(*t["pelvis_twist"]))
+        a["hip_rot_l"] += tw
+        a["hip_rot_r"] -= tw
+    if "root_pitch_from_hips" in t:
+        f = float(rng.uniform(*t["root_pitch_from_hips"]))
+        a["root_pitch"] = f * 0.5 * (a["hip_flex_l"] + a["hip_flex_r"])
+    return a
 
 
-def _swap_sides(a: dict[str, float]) -> dict[str, float]:
+def _swap_sides(a: dict[str, float], dofs: Sequence[str] = ALL_DOFS) -> dict[str, float]:
     out = dict(a)
-    for dof in ALL_DOFS:
+    for dof in dofs:
         if dof.endswith("_l"):
             base = dof[:-2]
             out[f"{base}_l"], out[f"{base}_r"] = a[f"{base}_r"], a[f"{base}_l"]
@@ -425,52 +396,54 @@ def _swap_sides(a: dict[str, float]) -> dict[str, float]:
     return out
 
 
-def _group_of(dof: str) -> str:
-    base = dof[:-2] if dof.endswith(("_l", "_r")) else dof
-    return next(g for g, members in GROUPS.items() if base in members)
-
-
 def sample_angles(
-    template: str, rng: np.random.Generator | int, *, noise_deg: float = NOISE_DEG
+    template: str, rng: np.random.Generator | int, *, noise_deg: float = NOISE_DEG,
+    family: str | PoseFamily = DEFAULT_FAMILY,
 ) -> dict[str, Any]:
     """Draw one pose from a template.
 
     Parameters
     ----------
-    template : a key of :data:`TEMPLATES`
+    template : a key of the family's templates (:data:`TEMPLATES` for ``classic``)
     rng : generator or seed
     noise_deg : standard deviation (degrees) of the Gaussian noise added to every DOF before clipping
+    family : pose family (name or :class:`PoseFamily`); its ``exclude`` / ``require`` rules are applied by
+        :func:`sample_records`, not here
 
     Returns
     -------
     dict
         JSON-able record: ``template``, ``mirrored`` (sides swapped), ``parts`` (for ``mix``: the template
-        each body part came from) and ``angles`` (DOF -> degrees, within :data:`JOINT_RANGES`).
+        each body part came from) and ``angles`` (DOF -> degrees, within the family's limits).
     """
-    if template not in TEMPLATES:
-        raise InputError(f"unknown pose template {template!r}; choose from {', '.join(TEMPLATES)}")
+    fam = get_family(family)
+    if template not in fam.templates:
+        raise InputError(f"unknown pose template {template!r}; choose from {', '.join(fam.templates)}")
     rng = as_generator(rng)
     parts: dict[str, str] = {}
     if template == "mix":
-        parts = {g: str(rng.choice(MIX_SOURCES)) for g in GROUPS}
-        draws = {name: _draw(_template_ranges(name), rng) for name in sorted(set(parts.values()))}
-        angles = {dof: draws[parts[_group_of(dof)]][dof] for dof in ALL_DOFS}
+        parts = {g: str(rng.choice(fam.mix_sources)) for g in fam.groups}
+        draws = {name: _draw(name, fam, rng) for name in sorted(set(parts.values()))}
+        angles = {dof: draws[parts[fam.group_of(dof)]][dof] for dof in fam.dofs}
     else:
-        angles = _draw(_template_ranges(template), rng)
+        angles = _draw(template, fam, rng)
     # the mirror draw is made for every template so that the stream does not depend on the template's flag
-    mirrored = bool(rng.random() < 0.5) and (template == "mix" or TEMPLATES[template].get("mirror", False))
+    mirrored = bool(rng.random() < 0.5) and (template == "mix" or fam.templates[template].get("mirror", False))
     if mirrored:
-        angles = _swap_sides(angles)
-    noise = rng.normal(0.0, noise_deg, size=len(ALL_DOFS)) if noise_deg > 0 else np.zeros(len(ALL_DOFS))
-    for dof, e in zip(ALL_DOFS, noise):
-        lo, hi = JOINT_RANGES[dof]
-        angles[dof] = float(np.clip(angles[dof] + e, lo, hi))
+        angles = _swap_sides(angles, fam.dofs)
+    n = len(fam.dofs)
+    noise = rng.normal(0.0, noise_deg, size=n) if noise_deg > 0 else np.zeros(n)
+    lo, hi = fam.bounds()
+    clipped = np.clip(np.array([angles[d] for d in fam.dofs]) + noise, lo, hi)
+    angles = dict(zip(fam.dofs, clipped.tolist()))
     return {"template": template, "mirrored": mirrored, "parts": parts, "angles": angles}
 
 
-def _template_weights(templates: Sequence[str] | Mapping[str, float] | None) -> tuple[list[str], np.ndarray]:
+def _template_weights(
+    templates: Sequence[str] | Mapping[str, float] | None, fam: PoseFamily
+) -> tuple[list[str], np.ndarray]:
     if templates is None:
-        templates = DEFAULT_TEMPLATES
+        templates = fam.weights
     if isinstance(templates, Mapping):
         names, w = list(templates), np.asarray([float(v) for v in templates.values()])
     else:
@@ -478,12 +451,17 @@ def _template_weights(templates: Sequence[str] | Mapping[str, float] | None) -> 
         w = np.ones(len(names))
     if not names:
         raise InputError("no pose templates given")
-    bad = [n for n in names if n not in TEMPLATES]
+    bad = [n for n in names if n not in fam.templates]
     if bad:
-        raise InputError(f"unknown pose template {bad[0]!r}; choose from {', '.join(TEMPLATES)}")
+        raise InputError(f"unknown pose template {bad[0]!r}; choose from {', '.join(fam.templates)}")
     if np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
         raise InputError("template weights must be non-negative with a positive sum")
     return names, w / w.sum()
+
+
+def _accepted(rec: Mapping[str, Any], fam: PoseFamily) -> bool:
+    a = rec["angles"]
+    return not (fam.exclude is not None and fam.exclude(a)) and (fam.require is None or fam.require(a))
 
 
 def sample_records(
@@ -491,24 +469,41 @@ def sample_records(
     rng: np.random.Generator | int,
     *,
     templates: Sequence[str] | Mapping[str, float] | None = None,
-    bent_fraction: float = 0.1,
+    bent_fraction: float | None = None,
     noise_deg: float = NOISE_DEG,
+    family: str | PoseFamily = DEFAULT_FAMILY,
 ) -> list[dict[str, Any]]:
     """``n`` pose records: ``round(bent_fraction * n)`` from ``bent`` (at random positions), the rest from
-    ``templates`` (names, or name -> weight; default :data:`DEFAULT_TEMPLATES`, equal weights)."""
+    ``templates`` (names, or name -> weight; default: the family's weights, for ``classic``
+    :data:`DEFAULT_TEMPLATES` with equal weights). ``bent_fraction`` defaults to the family's (0.1 for
+    ``classic`` and ``wide``). A pose the family excludes (or does not require) is redrawn from the same
+    template and stream."""
     if not isinstance(n, (int, np.integer)) or n < 0:
         raise InputError(f"number of poses must be a non-negative integer, got {n!r}")
+    fam = get_family(family)
+    bent_fraction = fam.bent_fraction if bent_fraction is None else bent_fraction
     if not 0.0 <= float(bent_fraction) <= 1.0:
         raise InputError(f"bent_fraction must lie in [0, 1], got {bent_fraction}")
+    if bent_fraction > 0 and "bent" not in fam.templates:
+        raise InputError(f"pose family {fam.name!r} has no 'bent' template: use bent_fraction=0")
     rng = as_generator(rng)
-    names, p = _template_weights(templates)
+    names, p = _template_weights(templates, fam)
     n_bent = int(round(float(bent_fraction) * n))
     is_bent = np.zeros(n, dtype=bool)
     is_bent[rng.permutation(n)[:n_bent]] = True
     chosen = rng.choice(len(names), size=n, p=p)
-    return [
-        sample_angles("bent" if is_bent[i] else names[chosen[i]], rng, noise_deg=noise_deg) for i in range(n)
-    ]
+    out = []
+    for i in range(n):
+        name = "bent" if is_bent[i] else names[chosen[i]]
+        for _ in range(MAX_REDRAWS):
+            rec = sample_angles(name, rng, noise_deg=noise_deg, family=fam)
+            if _accepted(rec, fam):
+                break
+        else:
+            raise InputError(f"pose template {name!r} of family {fam.name!r}: no acceptable pose in "
+                             f"{MAX_REDRAWS} draws")
+        out.append(rec)
+    return out
 
 
 def sample_poses(
@@ -517,9 +512,10 @@ def sample_poses(
     rng: np.random.Generator | int,
     *,
     templates: Sequence[str] | Mapping[str, float] | None = None,
-    bent_fraction: float = 0.1,
+    bent_fraction: float | None = None,
     noise_deg: float = NOISE_DEG,
     dtype: torch.dtype | None = None,
+    family: str | PoseFamily = DEFAULT_FAMILY,
 ) -> tuple[torch.Tensor, list[dict[str, Any]]]:
     """Sample ``n`` anny poses.
 
@@ -528,10 +524,11 @@ def sample_poses(
     model : anny model (or :class:`PoseRig`)
     n : number of poses
     rng : ``numpy.random.Generator`` or integer seed
-    templates : template names or name -> weight (default: every template but ``bent``)
-    bent_fraction : fraction of strongly bent poses (template ``bent``)
+    templates : template names or name -> weight (default: the family's weights)
+    bent_fraction : fraction of strongly bent poses (template ``bent``; default: the family's, 0.1)
     noise_deg : per-DOF Gaussian noise (degrees)
     dtype : torch dtype of the tensor (default: the model's, float64 for a rig)
+    family : ``classic`` (default; ifmatch 0.1's sampler), ``wide`` or ``open_world`` (:data:`FAMILIES`)
 
     Returns
     -------
@@ -539,7 +536,8 @@ def sample_poses(
     records : n JSON-able dicts (``template``, ``mirrored``, ``parts``, ``angles`` in degrees)
     """
     rig = PoseRig.of(model)
-    records = sample_records(n, rng, templates=templates, bent_fraction=bent_fraction, noise_deg=noise_deg)
+    records = sample_records(n, rng, templates=templates, bent_fraction=bent_fraction, noise_deg=noise_deg,
+                             family=family)
     if dtype is None:
         dtype = getattr(model, "dtype", torch.float64)
     return pose_tensor(rig, records, dtype=dtype), records
