@@ -291,7 +291,8 @@ WIDE_GROUPS: dict[str, tuple[str, ...]] = {
 # sampling weights of the wide family (the rest of the mass is the mixes, which combine all of these)
 WIDE_WEIGHTS: dict[str, float] = {
     **{k: 1.0 for k in WIDE_TEMPLATES if k not in ("mix", "bent")},
-    "stand": 0.5, "walk": 0.5, "turn": 2.0, "mix": 6.0,
+    # crouches lose most of their draws to the self-intersection test (thigh-calf contact): drawn more often
+    "stand": 0.5, "walk": 0.5, "turn": 2.0, "crouch": 2.0, "deep_crouch": 3.0, "mix": 6.0,
 }
 
 # ---------------------------------------------------------------------------------------------------------
