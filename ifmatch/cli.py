@@ -22,6 +22,7 @@ from .errors import IfmatchError
 COMMAND_MODULES: list[tuple[str | None, str]] = [
     ("data", "ifmatch.data.humans"),
     ("data", "ifmatch.data.variants"),
+    ("data", "ifmatch.data.openworld"),
     (None, "ifmatch.data.sampling"),
     (None, "ifmatch.train"),
     (None, "ifmatch.match"),
