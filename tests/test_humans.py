@@ -391,3 +391,56 @@ def test_cli_bad_counts_and_seeds_are_one_line_errors(tmp_path, capsys, bad, wor
     assert main(["data", "humans", "--out", str(tmp_path / "x"), "--topology", TOPO, *bad]) == 2
     err = capsys.readouterr().err.strip()
     assert words in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+# ---------------------------------------------------------------------------------------------------------
+# first use of anny: stdout kept, cache build shown
+def test_load_anny_keeps_sys_stdout(monkeypatch):
+    # A first build imports anny's warp helpers, whose import sets sys.stdout = sys.__stdout__ (a Jupyter
+    # kernel's stream is lost). Do the same inside the construction and check that load_anny undoes it.
+    import io
+    import sys
+
+    import anny
+
+    real, swapped = anny.Anny, []
+
+    def building(*args, **kwargs):
+        # what anny/utils/warp_mesh_utils.py does at import (re-importing it costs a warp init: simulated)
+        sys.stdout = sys.stderr
+        sys.stdout = sys.__stdout__
+        swapped.append(sys.stdout is not mine)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(anny, "Anny", building)
+    monkeypatch.setattr(humans, "_MODELS", {})
+    mine = io.StringIO()
+    monkeypatch.setattr(sys, "stdout", mine)
+    model = humans.load_anny(TOPO, progress=False)
+    assert swapped == [True]  # the helper really replaced it (so this test can fail)
+    assert sys.stdout is mine and model is humans._MODELS[TOPO]
+
+
+def test_cache_build_progress_speaks_only_when_files_are_written(tmp_path):
+    import io
+    import threading
+    import time
+
+    stream = io.StringIO()
+    with humans.CacheBuildProgress(tmp_path, "topology 'x'", interval=0.05, stream=stream) as quiet:
+        time.sleep(0.3)  # a warm construction: nothing written
+    assert quiet.messages == 0 and stream.getvalue() == ""
+
+    def write():
+        for i in range(4):
+            (tmp_path / f"build_{i}.bin").write_bytes(b"\0" * 1_000_000)
+            time.sleep(0.1)
+
+    with humans.CacheBuildProgress(tmp_path, "topology 'x'", interval=0.05, stream=stream,
+                                   expected_mb=4.0) as loud:
+        t = threading.Thread(target=write)
+        t.start()
+        t.join()
+        time.sleep(0.3)
+    text = stream.getvalue()
+    assert loud.messages == 1 and text.count("building its cache") == 1 and "anny cache" in text

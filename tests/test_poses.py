@@ -315,3 +315,10 @@ def test_root_pitch_and_pelvis_twist_signs(model, rig):
         d0, d1 = j0[toe] - j0[ix(f"foot.{s}")], jt[toe] - jt[ix(f"foot.{s}")]
         turn = np.degrees(np.arctan2(d1[0], d1[2]) - np.arctan2(d0[0], d0[2]))
         assert turn > 15.0, (s, turn)  # both feet turn towards +X (the same world direction)
+
+
+def test_open_world_goalpost_forearms_point_up(model, rig):
+    kp, _ = posed_keypoints(model, rig, 20, 3, family="open_world", templates=["goalpost"], bent_fraction=0.0)
+    L = __import__("ifmatch.data.humans", fromlist=["KEYPOINT_LABELS"]).KEYPOINT_LABELS.index
+    for s in ("left", "right"):
+        assert np.all(kp[:, L(f"{s}_wrist"), 1] > kp[:, L(f"{s}_elbow"), 1] + 0.1)  # hands above the elbows

@@ -22,6 +22,8 @@ import argparse
 import io as _io
 import json
 import os
+import sys
+import threading
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -75,24 +77,97 @@ _MODELS: dict[str, Any] = {}
 _KEYPOINT_WEIGHTS: dict[str, torch.Tensor] = {}
 
 
+def _folder_bytes(folder: Path) -> int:
+    total = 0
+    for p in folder.rglob("*"):
+        try:
+            total += p.stat().st_size if p.is_file() else 0
+        except OSError:  # a file renamed or deleted while we look
+            pass
+    return total
+
+
+class CacheBuildProgress:
+    """While anny constructs a model, watch its cache folder: if files are being written (a first build),
+    print one message and show a tqdm bar of the megabytes written (anny's build is a single call, so the
+    folder's growth is the only progress there is to show). A warm construction writes nothing: no output.
+
+    Parameters
+    ----------
+    folder : anny's cache folder
+    label : what is being built (for the message)
+    expected_mb : the bar's total (about 800 MB per topology for anny 0.6.2)
+    enabled : False shows nothing
+    interval : seconds between looks
+    stream : where the message and the bar go (default ``sys.stderr``)
+    """
+
+    def __init__(self, folder: Path, label: str, *, expected_mb: float = 800.0, enabled: bool = True,
+                 interval: float = 0.5, stream: Any = None) -> None:
+        self.folder, self.label, self.expected_mb, self.enabled = Path(folder), label, expected_mb, enabled
+        self.interval, self.stream = interval, stream
+        self.messages = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._bar: Any = None
+
+    def _watch(self) -> None:
+        from tqdm.auto import tqdm
+
+        start = _folder_bytes(self.folder)
+        while not self._stop.wait(self.interval):
+            grown = (_folder_bytes(self.folder) - start) / 1e6
+            if self._bar is None and grown > 1.0:
+                stream = self.stream or sys.stderr
+                print(f"anny: building its cache for {self.label} in {self.folder} (first use only: about a "
+                      f"minute, ~{self.expected_mb:.0f} MB written, ~1.7 GB of memory)", file=stream, flush=True)
+                self.messages += 1
+                self._bar = tqdm(total=self.expected_mb, unit="MB", desc="anny cache", file=stream,
+                                 bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} MB [{elapsed}]")
+            if self._bar is not None:
+                self._bar.n = min(grown, self.expected_mb)
+                self._bar.refresh()
+
+    def __enter__(self) -> "CacheBuildProgress":
+        if self.enabled:
+            self._thread = threading.Thread(target=self._watch, name="anny-cache-progress", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        if self._bar is not None:
+            self._bar.close()
+
+
 def load_anny(topology: str = DEFAULT_TOPOLOGY, *, progress: bool = True) -> Any:
     """The anny full-body model for ``topology`` (local-ref poses, LBS skinning, float64), cached per process.
 
     The project's anny cache is used (:func:`ifmatch.paths.setup_anny_cache`); a topology whose cache is
-    missing is built by anny (about 60 s and 1.7 GB the first time).
+    missing is built by anny (about 60 s and 1.7 GB the first time), with a message and a progress bar on
+    stderr (:class:`CacheBuildProgress`) unless ``progress`` is False. ``sys.stdout`` is the same object
+    before and after: anny's warp helpers replace it with ``sys.__stdout__`` when they are imported, which
+    sends every later print of a Jupyter kernel to the wrong place.
     """
     if not isinstance(topology, str) or not topology:
         raise InputError(f"topology must be a non-empty string, got {topology!r}")
     if topology.startswith(("smpl", "legacy_default", "anny_from_soma")):
         raise InputError(f"anny topology {topology!r} is not usable offline here; use {DEFAULT_TOPOLOGY!r}")
     if topology not in _MODELS:
-        setup_anny_cache()
-        import anny
-
+        cache = setup_anny_cache()
+        stdout = sys.stdout
         try:
-            model = anny.Anny(topology=topology, skinning_method="lbs", pose_parameterization="local-ref")
+            import anny
+
+            sys.stdout = stdout
+            with CacheBuildProgress(cache, f"topology {topology!r}", enabled=progress):
+                model = anny.Anny(topology=topology, skinning_method="lbs", pose_parameterization="local-ref")
         except (KeyError, ValueError) as exc:
             raise InputError(f"anny cannot build topology {topology!r}: {str(exc).splitlines()[0]}") from exc
+        finally:
+            sys.stdout = stdout
         model.eval()
         _MODELS[topology] = model
     return _MODELS[topology]
@@ -454,6 +529,25 @@ def _remove_stale_meshes(folder: Path, keep: set[str]) -> None:
             p.unlink()
 
 
+def _write_bodies(out: Path, names: dict[str, list[str]], drawn: dict[str, Bodies], faces: np.ndarray,
+                  ) -> tuple[list[dict[str, Any]], dict[str, dict[str, int]]]:
+    """Write the meshes and keypoints.npz of every split; returns the body records and the draw counts."""
+    keypoints: dict[str, np.ndarray] = {}
+    records: list[dict[str, Any]] = []
+    stats: dict[str, dict[str, int]] = {"rejected": {}, "rejected_by_template": {}, "drawn_by_template": {}}
+    for split, got in drawn.items():
+        for name, v, k, rec in zip(names[split], got.vertices, got.keypoints, got.records):
+            save_mesh(out / "meshes" / f"{name}.ply", v, faces)
+            keypoints[name] = k
+            records.append({"name": name, "split": split, **rec})
+        stats["rejected"][split] = got.rejected
+        for key in ("rejected_by_template", "drawn_by_template"):
+            for t, c in getattr(got, key).items():
+                stats[key][t] = stats[key].get(t, 0) + c
+    atomic_write_bytes(out / "keypoints.npz", _npz_bytes(keypoints))
+    return records, stats
+
+
 def make_humans(
     out_dir: str | os.PathLike,
     n_train: int,
@@ -517,24 +611,12 @@ def make_humans(
     names = {"train": [f"tr_reg_{i:03d}" for i in range(n_train)],
              "test": [f"tr_reg_{i:03d}" for i in range(n_train, n_train + n_test)]}
     bar = tqdm(total=n_train + n_test, desc="anny bodies", unit="body", disable=not progress)
-    keypoints: dict[str, np.ndarray] = {}
-    records: list[dict[str, Any]] = []
-    stats = {"rejected": {}, "rejected_by_template": {}, "drawn_by_template": {}}
-    for split in ("train", "test"):
-        got = draw_split(model, rig, faces, counts[split], streams[split], family, bent_fraction=bent_fraction,
-                         max_inside_fraction=max_inside_fraction, max_rounds=max_rounds, on_body=bar.update,
-                         label=split)
-        for name, v, k, rec in zip(names[split], got.vertices, got.keypoints, got.records):
-            save_mesh(out / "meshes" / f"{name}.ply", v, faces)
-            keypoints[name] = k
-            records.append({"name": name, "split": split, **rec})
-        stats["rejected"][split] = got.rejected
-        for key in ("rejected_by_template", "drawn_by_template"):
-            for t, c in getattr(got, key).items():
-                stats[key][t] = stats[key].get(t, 0) + c
+    drawn = {split: draw_split(model, rig, faces, counts[split], streams[split], family,
+                               bent_fraction=bent_fraction, max_inside_fraction=max_inside_fraction,
+                               max_rounds=max_rounds, on_body=bar.update, label=split)
+             for split in ("train", "test")}
     bar.close()
-
-    atomic_write_bytes(out / "keypoints.npz", _npz_bytes(keypoints))
+    records, stats = _write_bodies(out, names, drawn, faces)
     split_json = {"train": names["train"], "test": names["test"], "topology": topology, "seed": seed,
                   "family": family}
     atomic_write_bytes(out / "split.json", _json_bytes(split_json))

@@ -71,7 +71,7 @@ VARIANTS: tuple[str, ...] = ("remeshed", "noisy_cloud", "outliers_noise", "parti
 UNITS: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 MAX_TILT_DEG = 20.0
 MAX_OFFSET_M = 2.0
-REMESH_VERTICES = (5000, 7000)
+REMESH_VERTICES = (5300, 7200)  # drawn per body; the remesher lands ~4% under its target: 5-7k
 PARTIAL_FRACTION = 0.2
 
 
@@ -369,7 +369,7 @@ def add_cli(subparsers: Any) -> None:
                    help=f"anny topology of the clean bodies (default {humans.DEFAULT_TOPOLOGY})")
     p.add_argument("--variants", default="", metavar="A,B", help=f"subset of {','.join(VARIANTS)} (default all)")
     p.add_argument("--remesh-vertices", type=int, nargs=2, default=list(REMESH_VERTICES), metavar=("LO", "HI"),
-                   help="vertex count range of the re-meshed variants (default 5000 7000)")
+                   help="target vertex count range of the re-meshed variants (default 5300 7200: 5-7k vertices)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out folder")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_cli)

@@ -331,9 +331,9 @@ def in_held_out_region(angles: Mapping[str, float]) -> bool:
 # box's edges, so that the Gaussian noise, clipped to the box, keeps it inside); the other DOFs are broad.
 _OW_LEGS = {"hip_flex": (-10.0, 40.0), "hip_abd": (0.0, 25.0), "knee_flex": (0.0, 50.0)}
 OPEN_WORLD_TEMPLATES: dict[str, dict[str, Any]] = {
-    "goalpost": {
-        "sh_elev": (90.0, 125.0), "sh_plane": (-20.0, 30.0), "elbow_flex": (70.0, 120.0),
-        "sh_twist": (-40.0, 40.0), "spine_twist": (-25.0, 25.0), **_OW_LEGS,
+    "goalpost": {  # the twist turns the forearms up (about -90 from the swing of the rest arm)
+        "sh_elev": (90.0, 120.0), "sh_plane": (-20.0, 30.0), "elbow_flex": (70.0, 115.0),
+        "sh_twist": (-110.0, -70.0), "spine_twist": (-25.0, 25.0), **_OW_LEGS,
     },
     "side_stretch": {
         "mirror": True, "spine_lat": (24.0, 42.0), "sh_elev_r": (135.0, 178.0), "sh_plane_r": (-20.0, 40.0),
@@ -346,8 +346,8 @@ OPEN_WORLD_TEMPLATES: dict[str, dict[str, Any]] = {
         "sh_elev": (40.0, 120.0), "sh_plane": (-20.0, 60.0), "elbow_flex": (0.0, 80.0),
     },
     "goalpost_leg_raise": {  # both signatures at once
-        "mirror": True, "sh_elev": (90.0, 125.0), "sh_plane": (-20.0, 30.0), "elbow_flex": (70.0, 120.0),
-        "hip_abd_l": (44.0, 66.0), "knee_flex_l": (0.0, 30.0), "hip_abd_r": (-10.0, 10.0),
+        "mirror": True, "sh_elev": (90.0, 120.0), "sh_plane": (-20.0, 30.0), "elbow_flex": (70.0, 115.0),
+        "sh_twist": (-110.0, -70.0), "hip_abd_l": (44.0, 66.0), "knee_flex_l": (0.0, 30.0), "hip_abd_r": (-10.0, 10.0),
         "knee_flex_r": (0.0, 20.0),
     },
 }
