@@ -548,6 +548,26 @@ def _write_bodies(out: Path, names: dict[str, list[str]], drawn: dict[str, Bodie
     return records, stats
 
 
+def _check_arguments(n_train: Any, n_test: Any, seed: Any, family: Any, bent_fraction: Any) -> tuple[int, int, int, str]:
+    n_train = _check_count("n_train", n_train, 1)
+    n_test = _check_count("n_test", n_test, 0)
+    seed = _check_count("seed", seed, 0)
+    family = check_family(family)
+    if bent_fraction is not None and not 0.0 <= float(bent_fraction) <= 1.0:
+        raise InputError(f"bent_fraction must lie in [0, 1], got {bent_fraction}")
+    return n_train, n_test, seed, family
+
+
+def _prepared_model(topology: str, progress: bool) -> tuple[Any, poses.PoseRig, np.ndarray]:
+    """The anny model (its cache pruned), its pose rig and its (F, 3) int64 faces."""
+    model = load_anny(topology, progress=progress)
+    try:
+        prune_anny_cache(models=[model])
+    except OSError:
+        pass  # a read-only cache is fine: pruning only saves disk
+    return model, poses.PoseRig.from_model(model), model.get_triangular_faces().cpu().numpy().astype(np.int64)
+
+
 def make_humans(
     out_dir: str | os.PathLike,
     n_train: int,
@@ -587,22 +607,11 @@ def make_humans(
     """
     from tqdm.auto import tqdm
 
-    n_train = _check_count("n_train", n_train, 1)
-    n_test = _check_count("n_test", n_test, 0)
-    seed = _check_count("seed", seed, 0)
-    family = check_family(family)
-    if bent_fraction is not None and not 0.0 <= float(bent_fraction) <= 1.0:
-        raise InputError(f"bent_fraction must lie in [0, 1], got {bent_fraction}")
+    n_train, n_test, seed, family = _check_arguments(n_train, n_test, seed, family, bent_fraction)
     t0 = time.perf_counter()
     out = Path(out_dir)
     check_out_dir(out, overwrite)
-    model = load_anny(topology, progress=progress)
-    try:
-        prune_anny_cache(models=[model])
-    except OSError:
-        pass  # a read-only cache is fine: pruning only saves disk
-    rig = poses.PoseRig.from_model(model)
-    faces = model.get_triangular_faces().cpu().numpy().astype(np.int64)
+    model, rig, faces = _prepared_model(topology, progress)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
     write_template(model, rig, faces, out / "template.ply")
 
