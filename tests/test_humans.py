@@ -428,8 +428,12 @@ def test_cache_build_progress_speaks_only_when_files_are_written(tmp_path):
 
     stream = io.StringIO()
     with humans.CacheBuildProgress(tmp_path, "topology 'x'", interval=0.05, stream=stream) as quiet:
-        time.sleep(0.3)  # a warm construction: nothing written
+        time.sleep(0.3)  # a warm construction: nothing written, quick
     assert quiet.messages == 0 and stream.getvalue() == ""
+    with humans.CacheBuildProgress(tmp_path, "topology 'x'", interval=0.05, stream=stream, patience=0.1) as slow:
+        time.sleep(0.4)  # a first build parses for a while before it writes: announced after `patience`
+    assert slow.messages == 1 and "builds its cache" in stream.getvalue()
+    stream = io.StringIO()
 
     def write():
         for i in range(4):
@@ -443,4 +447,4 @@ def test_cache_build_progress_speaks_only_when_files_are_written(tmp_path):
         t.join()
         time.sleep(0.3)
     text = stream.getvalue()
-    assert loud.messages == 1 and text.count("building its cache") == 1 and "anny cache" in text
+    assert loud.messages == 1 and text.count("builds its cache") == 1 and "anny cache" in text

@@ -88,9 +88,11 @@ def _folder_bytes(folder: Path) -> int:
 
 
 class CacheBuildProgress:
-    """While anny constructs a model, watch its cache folder: if files are being written (a first build),
-    print one message and show a tqdm bar of the megabytes written (anny's build is a single call, so the
-    folder's growth is the only progress there is to show). A warm construction writes nothing: no output.
+    """While anny constructs a model, watch its cache folder: once files are being written (a first build)
+    or the construction has taken ``patience`` seconds (a warm one takes about 1.5 s; a first build parses
+    the assets for a while before it writes anything), print one message and show a tqdm bar of the
+    megabytes written, with the elapsed time (anny's build is a single call, so the folder's growth is the
+    only progress there is to show). A warm construction stays silent.
 
     Parameters
     ----------
@@ -100,12 +102,13 @@ class CacheBuildProgress:
     enabled : False shows nothing
     interval : seconds between looks
     stream : where the message and the bar go (default ``sys.stderr``)
+    patience : seconds after which a construction that wrote nothing yet is announced all the same
     """
 
     def __init__(self, folder: Path, label: str, *, expected_mb: float = 800.0, enabled: bool = True,
-                 interval: float = 0.5, stream: Any = None) -> None:
+                 interval: float = 0.5, stream: Any = None, patience: float = 10.0) -> None:
         self.folder, self.label, self.expected_mb, self.enabled = Path(folder), label, expected_mb, enabled
-        self.interval, self.stream = interval, stream
+        self.interval, self.stream, self.patience = interval, stream, patience
         self.messages = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -114,13 +117,14 @@ class CacheBuildProgress:
     def _watch(self) -> None:
         from tqdm.auto import tqdm
 
-        start = _folder_bytes(self.folder)
+        start, t0 = _folder_bytes(self.folder), time.monotonic()
         while not self._stop.wait(self.interval):
             grown = (_folder_bytes(self.folder) - start) / 1e6
-            if self._bar is None and grown > 1.0:
+            if self._bar is None and (grown > 1.0 or time.monotonic() - t0 > self.patience):
                 stream = self.stream or sys.stderr
-                print(f"anny: building its cache for {self.label} in {self.folder} (first use only: about a "
-                      f"minute, ~{self.expected_mb:.0f} MB written, ~1.7 GB of memory)", file=stream, flush=True)
+                print(f"anny: constructing {self.label}; on first use anny builds its cache in {self.folder} "
+                      f"(about a minute on an idle machine, ~{self.expected_mb:.0f} MB written, ~1.7 GB of memory)",
+                      file=stream, flush=True)
                 self.messages += 1
                 self._bar = tqdm(total=self.expected_mb, unit="MB", desc="anny cache", file=stream,
                                  bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} MB [{elapsed}]")
