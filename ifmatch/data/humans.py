@@ -35,6 +35,7 @@ import torch
 
 from ifmatch.data import pose_templates, poses, shapes
 from ifmatch.data.io import anny_to_canonical, atomic_write_bytes, save_mesh
+from ifmatch.data.rng import as_generator  # noqa: F401  (the data modules' one seed helper; tests/test_rng.py)
 from ifmatch.data.shapes import ADULT_AGE_RANGE, sample_phenotypes
 from ifmatch.errors import InputError
 from ifmatch.paths import setup_anny_cache
