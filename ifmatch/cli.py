@@ -23,8 +23,7 @@ COMMAND_MODULES: list[tuple[str | None, str]] = [
     ("data", "ifmatch.data.humans"),
     ("data", "ifmatch.data.variants"),
     (None, "ifmatch.data.sampling"),
-    (None, "ifmatch.train"),
-    (None, "ifmatch.match"),
+    (None, "ifmatch.commands"),  # train, match
     (None, "ifmatch.eval.benchmark"),
     (None, "ifmatch.studies.experiments"),
     (None, "ifmatch.studies.demo"),

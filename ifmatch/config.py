@@ -47,6 +47,7 @@ from typing import Any, Optional, Union
 
 from .data.cache import atomic_write
 from .errors import InputError
+from .mode import is_quick
 
 __all__ = [
     "DataConfig", "ModelConfig", "LossConfig", "TrainConfig", "InferConfig", "Config",
@@ -290,7 +291,9 @@ class InferConfig:
     rotation_flip: bool = False
     # Loop-subdivision levels of the template on which the final map is evaluated (0 = training template)
     dense_template_subdiv: int = 0
-    # optional wall-time budget per shape (seconds); None = no limit
+    # optional wall-clock cap per shape (seconds); None (every preset) = the step budgets above alone, so the
+    # same input, seed and machine give the same map. A cap makes the map depend on the machine's load; a stage
+    # it cuts short is reported by a warning. ifmatch.infer.inference_config drops a cap stored with a checkpoint.
     time_budget_s: Optional[float] = None
     # a source point whose distance to its deformed template exceeds this (normalised frame, unit sphere) is
     # flagged as an outlier by the map (ifmatch.match)
@@ -361,8 +364,8 @@ def _quick() -> Config:
         train=TrainConfig(batch_size=4, epochs=5, lr=1e-3, lr_latent=1e-3, checkpoint_every=20, log_every=5,
                           num_threads=1, max_minutes=1.0),
         infer=InferConfig(stage1_steps=20, stage1_lr=1e-3, stage2_steps=30, stage2_lr=1e-3, patience=10,
-                          n_points=512, max_target_points=2000, retrieval_points=256, n_restarts=1, n_rotations=4, dense_template_subdiv=0,
-                          time_budget_s=30.0),
+                          n_points=512, max_target_points=2000, retrieval_points=256, n_restarts=1, n_rotations=4,
+                          dense_template_subdiv=0),
     )
 
 
@@ -382,7 +385,7 @@ def _cpu() -> Config:
         # two retrieved starts; the paper/upstream run 750 + 1000 steps on 8,000 points on a GPU
         infer=InferConfig(stage1_steps=100, stage1_lr=1e-3, stage2_steps=250, stage2_lr=1e-3, patience=30,
                           n_points=1000, max_target_points=10000, retrieval_points=256, n_restarts=2,
-                          dense_template_subdiv=1, time_budget_s=60.0),
+                          dense_template_subdiv=1),
     )
 
 
@@ -402,8 +405,6 @@ def get_preset(name: str) -> Config:
 
 def default_preset_name() -> str:
     """``"quick"`` in quick mode (``IFMATCH_MODE=quick``), else ``"cpu"``."""
-    from .mode import is_quick
-
     return "quick" if is_quick() else "cpu"
 
 

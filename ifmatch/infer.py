@@ -1,20 +1,27 @@
 """Inference: fit the latent of an unseen shape (paper §3.6, Eq. 9-10), networks frozen and in eval mode.
 
-Stages, for one input (mesh or point cloud) in the canonical frame (Y up, facing +Z):
+A fit of one input (mesh or point cloud) in the canonical frame (Y up, facing +Z) is a sequence of public
+steps of :class:`Fitter`, which :meth:`Fitter.fit` runs in order (notebook 05 runs them one by one):
 
-0. Normalise like the training shapes; optional rotation search over a coarse yaw grid (plus an
-   upside-down flip) for inputs that are not upright; the latent starts from the mean training latent
-   (``init="mean"``) or from the training latent whose deformed template fits the input best by Chamfer
-   (``init="retrieval"``: calibration showed mean-latent starts can land in far worse local minima).
-1. MAP (Eq. 9): only the latent moves, under the SDF terms on the input (a mesh: its surface samples with
-   normals and volume samples with exact signed distances, plus L_SDR; a point cloud: sdf 0 on its points, no
-   normal term, eikonal and off-surface terms on random points) and the latent prior. Early stop on stall.
-2. Chamfer refinement (Eq. 10): bidirectional Chamfer between the deformed template and the input points,
-   with early stopping. Nearest neighbours come from k-d trees (no dense distance matrix), distances stay
-   differentiable through the gathered points.
+0. ``prepare``: normalise like the training shapes, seed the fit's random streams, list the rotations to try
+   (a coarse yaw grid plus an upside-down flip for inputs that are not upright, else the identity).
+1. ``retrieve_starts``: the training latents whose deformed templates fit the input best by Chamfer
+   (``init="retrieval"``: calibration showed mean-latent starts can land in far worse local minima), or the
+   mean training latent (``init="mean"``), each at its best rotation.
+2. ``stage1``, MAP (Eq. 9, ``losses.map_energy``): only the latent moves, under the SDF terms on the input
+   (a mesh: its surface samples with normals and volume samples with exact signed distances, plus L_SDR; a
+   point cloud: sdf 0 on its points, no normal term, eikonal and off-surface terms on random points) and the
+   latent prior. Early stop on stall.
+3. ``stage2``, Chamfer refinement (Eq. 10, ``losses.ChamferTarget``): bidirectional Chamfer between the
+   deformed template and the input points, with early stopping.
+4. ``final_score``: the Chamfer that ranks the starts; the best start's deformed template is the result.
+
+The budget of a fit is a step count (``stage1_steps``, ``stage2_steps``, early stopping): the same input, seed
+and machine give the same fit. A wall-clock cap (``infer.time_budget_s``) applies only when asked for, and a
+stage it cuts short is reported by a one-line warning.
 
 The result holds the deformed template (template points -> input frame), which :mod:`ifmatch.match` uses for
-the map. Fits are cached on disk keyed by the geometry, the checkpoint and the inference config.
+the map. Fits are cached (:class:`FitCache`) keyed by the geometry, the checkpoint and the inference config.
 """
 
 from __future__ import annotations
@@ -24,15 +31,22 @@ import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
+from tqdm.auto import tqdm
 
-from .errors import InputError
+from . import losses, sdr
+from .config import apply_overrides, to_dict
+from .data.cache import atomic_save_npz
 from .data.io import Normalisation, Shape, normalise
+from .data.sampling import preprocess_mesh
+from .errors import InputError
+from .nets import set_test_time_dropout
 
 log = logging.getLogger(__name__)
 
@@ -82,34 +96,14 @@ def yaw_grid(n_yaw: int, flip: bool) -> list[np.ndarray]:
     return out
 
 
-# ----------------------------------------------------------------------------------------------------------
-# Chamfer through k-d trees
-# ----------------------------------------------------------------------------------------------------------
-class NNChamfer:
-    """Bidirectional squared Chamfer (Eq. 10) between moving points A and a fixed target B.
+def inference_config(cfg, overrides: Sequence[str] = ()):
+    """The config a fit runs with: ``cfg`` (e.g. a checkpoint's) without a wall-clock cap, then ``overrides``.
 
-    The tree over B is built once; the tree over A is rebuilt every call (A is the deformed template, a few
-    thousand points). Only the nearest-neighbour *indices* come from the trees; the distances are computed in
-    torch from the gathered points, so gradients reach A. ``trim`` drops that fraction of the largest
-    B->A distances (robust to clutter; 0 = the paper's plain Chamfer).
+    The default budget of a fit is its step count, so that the same input, seed and machine give the same
+    map; a cap stored with an older checkpoint (its training preset's) is dropped here, and applies only when
+    an override asks for it (``infer.time_budget_s=60``).
     """
-
-    def __init__(self, target: np.ndarray, trim: float = 0.0):
-        self.target_np = np.asarray(target, np.float64)
-        self.target = torch.as_tensor(self.target_np, dtype=torch.float32)
-        self.tree = cKDTree(self.target_np)
-        self.trim = float(trim)
-
-    def __call__(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        a_np = a.detach().cpu().numpy().astype(np.float64)
-        _, ia = self.tree.query(a_np, k=1, workers=1)
-        d_ab = ((a - self.target[ia]) ** 2).sum(-1)
-        _, ib = cKDTree(a_np).query(self.target_np, k=1, workers=1)
-        d_ba = ((self.target - a[ib]) ** 2).sum(-1)
-        if self.trim > 0:
-            keep = max(1, int(round(len(d_ba) * (1 - self.trim))))
-            d_ba = torch.topk(d_ba, keep, largest=False).values
-        return d_ab.mean(), d_ba.mean()
+    return apply_overrides(replace(cfg, infer=replace(cfg.infer, time_budget_s=None)), list(overrides))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -142,6 +136,103 @@ def _hash_arrays(*arrays) -> str:
     return h.hexdigest()
 
 
+# ----------------------------------------------------------------------------------------------------------
+class FitCache:
+    """Fits by cache key: an in-memory memo of this process over an optional folder of ``fit-<key>.npz`` files.
+
+    Parameters
+    ----------
+    folder : path, optional
+        Where fits are stored (atomically) and found again by a later process; None: memory only.
+    """
+
+    def __init__(self, folder: Path | None = None):
+        self.folder = Path(folder) if folder else None
+        self.memory: dict[str, FitResult] = {}  # fits of this process (N shapes cost N fits, not N^2)
+
+    def path(self, key: str) -> Path:
+        """The file of a key (needs a folder)."""
+        return self.folder / f"fit-{key}.npz"
+
+    def get(self, key: str) -> FitResult | None:
+        """The fit of ``key`` from memory, else from the folder (then kept in memory); None if absent.
+
+        A corrupt or stale file is removed with a warning (the caller refits)."""
+        if key in self.memory:
+            return self.memory[key]
+        if self.folder is None or not self.path(key).exists():
+            return None
+        p = self.path(key)
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                if str(z["key"]) != key:
+                    raise ValueError("stale key")
+                res = FitResult(latent=torch.as_tensor(z["latent"]), rotation=z["rotation"],
+                                normalisation=Normalisation(centre=z["centre"], scale=float(z["scale"])),
+                                template_deformed=z["template_deformed"], history=json.loads(str(z["history"])),
+                                timings={"cached": 0.0}, score=float(z["score"]), start=int(z["start"]),
+                                n_starts=int(z["n_starts"]))
+        except Exception as exc:  # corrupt or stale: refit
+            log.warning("fit cache %s unreadable (%s): refitting", p.name, exc)
+            p.unlink(missing_ok=True)
+            return None
+        self.memory[key] = res
+        return res
+
+    def put(self, key: str, res: FitResult) -> None:
+        """Keep ``res`` in memory and, with a folder, write it there (atomically)."""
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            atomic_save_npz(self.path(key), key=np.array(key), latent=res.latent.numpy(), rotation=res.rotation,
+                            centre=res.normalisation.centre, scale=np.array(res.normalisation.scale),
+                            template_deformed=res.template_deformed,
+                            history=np.array(json.dumps(res.history)), timings=np.array(json.dumps(res.timings)),
+                            score=np.array(res.score), start=np.array(res.start), n_starts=np.array(res.n_starts))
+        self.memory[key] = res
+
+
+# ----------------------------------------------------------------------------------------------------------
+@dataclass
+class FitInput:
+    """One input prepared for a fit (:meth:`Fitter.prepare`): its normalised points and the fit's state.
+
+    Attributes
+    ----------
+    shape : the input as given (original frame).
+    points : (N, 3) float64, its vertices / points normalised into the unit sphere.
+    normalisation : original frame -> unit sphere.
+    rotations : the (3, 3) rotations the starts are tried at.
+    rng : the fit's numpy stream (every step draws from it, in order).
+    seed : the fit's seed (also seeds torch and the input's samples).
+    deadline : ``time.perf_counter()`` value after which a stage stops (a cap was asked for), else None.
+    cuts : one line per stage a cap cut short.
+    """
+
+    shape: Shape
+    points: np.ndarray
+    normalisation: Normalisation
+    rotations: list[np.ndarray]
+    rng: np.random.Generator
+    seed: int
+    t0: float
+    deadline: float | None = None
+    cuts: list[str] = field(default_factory=list)
+    _samples: dict = field(default_factory=dict, repr=False)
+
+    def rotated(self, rotation: np.ndarray) -> np.ndarray:
+        """(N, 3) the normalised points turned by ``rotation`` (the frame a start is fitted in)."""
+        return self.points @ np.asarray(rotation).T
+
+
+class Start(NamedTuple):
+    """A starting latent (``retrieve_starts``): its latent, rotation, Chamfer, and training index (-1: mean)."""
+
+    latent: torch.Tensor
+    rotation: np.ndarray
+    chamfer: float
+    index: int
+
+
 class Fitter:
     """Fits latents of unseen shapes with a trained model.
 
@@ -153,15 +244,14 @@ class Fitter:
         ``vertices``, ``faces``) in the normalised frame
     dense_template : optional (T, 3) points of the template (normalised frame) used for the final map;
         default: the template's vertices.
+    checkpoint_id : str, part of the cache key; cache_dir : optional folder of the :class:`FitCache`.
     """
 
     def __init__(self, model, cfg, template: dict, *, dense_template: np.ndarray | None = None,
                  checkpoint_id: str = "", cache_dir: Path | None = None):
-        from .nets import set_test_time_dropout
-
         self.model = model.eval()
         # the config decides, not how the model was built: a Matcher override reaches an already loaded model
-        set_test_time_dropout(self.model, bool(getattr(cfg.model, "test_time_dropout", False)))
+        set_test_time_dropout(self.model, bool(cfg.model.test_time_dropout))
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.cfg = cfg
@@ -174,11 +264,13 @@ class Fitter:
             np.asarray(dense_template if dense_template is not None else template["vertices"], np.float32)
         )
         self.checkpoint_id = checkpoint_id
-        self._deadline: float | None = None
-        self._memory: dict[str, FitResult] = {}  # fits of this process, by cache key (N shapes cost N fits)
-        self.cache_dir = Path(cache_dir) if cache_dir else None
+        self.cache = FitCache(cache_dir)
         with torch.no_grad():
             self.train_latents = self.model.latents.weight.detach().clone()
+
+    @property
+    def cache_dir(self) -> Path | None:
+        return self.cache.folder
 
     # -- helpers -------------------------------------------------------------------------------------------
     def _chamfer_points(self, rng: np.random.Generator) -> torch.Tensor:
@@ -188,90 +280,128 @@ class Fitter:
     def _deform(self, z: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         return self.model.deform(z[None], pts[None])[0]
 
-    def _past_deadline(self) -> bool:
-        return self._deadline is not None and time.perf_counter() > self._deadline
+    def _target(self, inp: FitInput, rotation: np.ndarray) -> losses.ChamferTarget:
+        """The input points of a start (at most ``max_target_points``, drawn from ``inp.rng``) for Eq. 10."""
+        I = self.cfg.infer
+        sub = inp.rotated(rotation)
+        if len(sub) > I.max_target_points:
+            sub = sub[inp.rng.choice(len(sub), I.max_target_points, replace=False)]
+        return losses.ChamferTarget(sub, trim=I.chamfer_trim)
+
+    def _cut(self, inp: FitInput, what: str) -> bool:
+        """True (and a one-line warning) once the fit's wall-clock cap has passed."""
+        if inp.deadline is None or time.perf_counter() <= inp.deadline:
+            return False
+        msg = (f"fit {inp.shape.name or 'input'}: the wall-clock cap infer.time_budget_s="
+               f"{self.cfg.infer.time_budget_s:g} s cut {what}")
+        inp.cuts.append(msg)
+        log.warning(msg)
+        return True
+
+    def input_samples(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
+        """Surface samples with normals and volume samples with signed distances of a mesh input (stage 1)."""
+        I = self.cfg.infer
+        return preprocess_mesh(vertices, faces, n_surface=I.n_points * 2, n_volume=I.n_points * 8, seed=seed,
+                               normalise=False)
+
+    # -- the steps of a fit --------------------------------------------------------------------------------
+    def prepare(self, shape: Shape, seed: int = 0) -> FitInput:
+        """Step 0: normalise ``shape``, seed numpy and torch with ``seed``, start the clock of a capped fit."""
+        if len(shape.vertices) < 10:
+            raise InputError(f"{shape.name or 'input'}: too few points to fit ({len(shape.vertices)})")
+        I = self.cfg.infer
+        rng = np.random.default_rng(seed)
+        torch.manual_seed(seed)
+        t0 = time.perf_counter()
+        vn, norm = normalise(np.asarray(shape.vertices, np.float64))
+        rotations = yaw_grid(I.n_rotations, I.rotation_flip) if I.rotation_search else [np.eye(3)]
+        return FitInput(shape=shape, points=vn, normalisation=norm, rotations=rotations, rng=rng, seed=int(seed),
+                        t0=t0, deadline=t0 + I.time_budget_s if I.time_budget_s else None)
 
     @torch.no_grad()
-    def _retrieve(self, target_pts: np.ndarray, rotations: list[np.ndarray], rng,
-                  n_best: int = 1) -> list[tuple[torch.Tensor, np.ndarray, float]]:
-        """The ``n_best`` starts (latent, rotation, Chamfer), best first, each a different training latent at
-        its best rotation, ranked by the symmetric Chamfer between its deformed template and the input.
-        With ``init="mean"`` the only latent is the mean training latent (its best rotation)."""
+    def retrieve_starts(self, inp: FitInput, n_best: int | None = None) -> list[Start]:
+        """Step 1: the ``n_best`` starts, best first, each a different training latent at its best rotation.
+
+        Ranked by the symmetric Chamfer (``losses.ChamferTarget.score``) between the latent's deformed
+        template (``retrieval_points`` template surface samples) and a subset of the input. With
+        ``init="mean"`` the only latent is the mean training latent. ``n_best`` defaults to ``n_restarts``
+        (1 with ``init="mean"``).
+        """
         I = self.cfg.infer
+        n_best = (1 if I.init == "mean" else I.n_restarts) if n_best is None else n_best
+        rng = inp.rng
         tpl = self.t_surface[rng.choice(len(self.t_surface), min(I.retrieval_points, len(self.t_surface)), replace=False)]
-        sub = target_pts[rng.choice(len(target_pts), min(4 * len(tpl), len(target_pts)), replace=False)]
+        sub = inp.points[rng.choice(len(inp.points), min(4 * len(tpl), len(inp.points)), replace=False)]
         cands = self.train_latents
         if I.init == "mean":
             cands = cands.mean(0, keepdim=True)
+        target = losses.ChamferTarget(sub)
         chunk = 32
-        sub_t = torch.as_tensor(sub, dtype=torch.float32)
         best_per_latent: dict[int, tuple[float, int]] = {}
         for i in range(0, len(cands), chunk):
             zc = cands[i:i + chunk]
-            d = self.model.deform(zc, tpl[None].expand(len(zc), -1, -1))  # (C, P, 3)
-            for r, R in enumerate(rotations):
-                tgt = sub_t @ torch.as_tensor(R.T, dtype=torch.float32)  # (M, 3)
-                d2 = torch.cdist(d, tgt[None].expand(len(zc), -1, -1)).pow(2)  # (C, P, M), chunked over C
-                c = d2.min(dim=2).values.mean(1) + d2.min(dim=1).values.mean(1)  # symmetric Chamfer, (C,)
-                for j, cj in enumerate(c.tolist()):
-                    if cj < best_per_latent.get(i + j, (math.inf, 0))[0]:
-                        best_per_latent[i + j] = (cj, r)
+            d = self.model.deform(zc, tpl[None].expand(len(zc), -1, -1)).numpy()  # (C, P, 3)
+            for r, R in enumerate(inp.rotations):
+                for j in range(len(zc)):
+                    # Chamfer(d, sub R^T) = Chamfer(d R, sub): one tree over the input serves every rotation
+                    c = target.score(d[j].astype(np.float64) @ R)
+                    if c < best_per_latent.get(i + j, (math.inf, 0))[0]:
+                        best_per_latent[i + j] = (c, r)
         ranked = sorted(best_per_latent.items(), key=lambda kv: kv[1][0])[:max(1, n_best)]
-        return [(cands[j].clone(), rotations[r], c) for j, (c, r) in ranked]
+        return [Start(cands[j].clone(), inp.rotations[r], c, -1 if I.init == "mean" else j)
+                for j, (c, r) in ranked]
 
-    # -- stage 1 -------------------------------------------------------------------------------------------
-    def _stage1(self, z: torch.Tensor, shape_n: Shape, samples: dict | None, rng) -> tuple[torch.Tensor, list]:
-        from . import losses, sdr
-        from .train import loss_weights
+    def stage1(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray) -> tuple[torch.Tensor, list[float]]:
+        """Step 2, MAP (Eq. 9): Adam on the latent alone under ``losses.map_energy``.
 
+        A mesh input (with ``infer.use_sdr``) gives its surface and volume samples (``input_samples``) and
+        L_SDR; a point cloud gives SDF 0 on its points and uniform points for the eikonal / off-surface terms.
+        Skipped (``z`` unchanged, empty history) without SDFNet or steps. Returns the best latent seen and the
+        energy of every step.
+        """
         I, L = self.cfg.infer, self.cfg.loss
-        if I.stage1_steps <= 0 or not getattr(self.cfg.model, "use_sdfnet", True):
+        w = losses.loss_weights(L)
+        if I.stage1_steps <= 0 or not self.cfg.model.use_sdfnet:
             return z, []
-        w = loss_weights(L)
+        vr = inp.rotated(rotation)
+        samples = None
+        if inp.shape.is_mesh and I.use_sdr:
+            key = np.asarray(rotation).tobytes()
+            if key not in inp._samples:  # restarts at the same rotation share the input's samples
+                inp._samples[key] = self.input_samples(vr, inp.shape.faces, inp.seed)
+            samples = inp._samples[key]
         z = z.clone().requires_grad_(True)
         opt = torch.optim.Adam([z], lr=I.stage1_lr)
         hist: list[float] = []
-        pts = torch.as_tensor(np.asarray(shape_n.vertices, np.float32))
+        rng, n = inp.rng, I.n_points
         use_sdr = samples is not None and I.use_sdr and w["sdr"] != 0
         if samples is not None:
-            sp = torch.as_tensor(np.asarray(samples["surface_points"], np.float32))
-            sn = torch.as_tensor(np.asarray(samples["surface_normals"], np.float32))
-            vp = torch.as_tensor(np.asarray(samples["volume_points"], np.float32))
-            vs = torch.as_tensor(np.asarray(samples["volume_sdf"], np.float32))
+            sp, sn, vp, vs = (torch.as_tensor(np.asarray(samples[k], np.float32)) for k in
+                              ("surface_points", "surface_normals", "volume_points", "volume_sdf"))
             knn = sdr.KnnIndex([vp]) if use_sdr else None
+        else:
+            pts = torch.as_tensor(np.asarray(vr, np.float32))
         stop = EarlyStop(z, I.patience, I.min_delta)
-        n = I.n_points
         for it in range(I.stage1_steps):
-            if self._past_deadline():
+            if self._cut(inp, f"stage 1 at step {it} of {I.stage1_steps}"):
                 break
             if samples is not None:
-                a = torch.as_tensor(rng.integers(0, len(sp), n))
-                b = torch.as_tensor(rng.integers(0, len(vp), n))
-                x = torch.cat([sp[a], vp[b]])
-                gt = torch.cat([torch.zeros(n), vs[b]])
-                on = torch.cat([torch.ones(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)])
-                nrm = torch.cat([sn[a], torch.zeros(n, 3)])
+                b = losses.sdf_batch(rng, sp, n, surface_normals=sn, volume_points=vp, volume_sdf=vs, n_volume=n)
             else:  # point cloud: sdf 0 on its points, random points for eikonal / off-surface
-                a = torch.as_tensor(rng.integers(0, len(pts), n))
-                x = torch.cat([pts[a], torch.rand(n, 3) * 2 - 1])
-                gt = torch.cat([torch.zeros(n), torch.full((n,), float("nan"))])
-                on = torch.cat([torch.ones(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)])
-                nrm = None
-            x = x[None].clone().requires_grad_(True)
+                b = losses.sdf_batch(rng, pts, n, n_uniform=n)
+            x = b["sdf_x"][None].clone().requires_grad_(True)
             f = self.model.sdf(z[None], x)
-            g = losses.spatial_gradient(f, x)
-            terms = losses.sdf_terms(f, g, gt[None], on[None], None if nrm is None else nrm[None],
+            nrm = None if b["sdf_normals"] is None else b["sdf_normals"][None]
+            terms = losses.sdf_terms(f, losses.spatial_gradient(f, x), b["sdf_gt"][None], b["sdf_on"][None], nrm,
                                      offsurface_c=L.offsurface_c)
-            total = sum(w[k] * v for k, v in terms.items() if w[k] != 0)
             if use_sdr:
                 e = torch.as_tensor(rng.integers(0, len(self.t_volume), n))
-                t = self.t_volume[e][None]
-                deformed = self.model.deform(z[None], t)
-                nb = knn.query(deformed, k=L.sdr_k)[0]  # (N, k)
-                sig_hat, _ = sdr.rbf_interpolate(deformed, vp[nb][None], vs[nb][None],
-                                                 kind=L.sdr_kernel, eps0=L.sdr_eps0)
-                total = total + w["sdr"] * sdr.sdr_loss(self.t_volume_sdf[e][None], sig_hat, eta=L.sdr_eta)
-            total = total + I.latent_weight * losses.latent_loss(z[None])
+                deformed = self.model.deform(z[None], self.t_volume[e][None])
+                sig_hat, _ = sdr.interpolated_sdf(deformed, vp[None], vs[None], k=L.sdr_k, kind=L.sdr_kernel,
+                                                  eps0=L.sdr_eps0, knn=knn)
+                terms["sdr"] = sdr.sdr_loss(self.t_volume_sdf[e][None], sig_hat, eta=L.sdr_eta)
+            terms["latent"] = losses.latent_loss(z[None])
+            total, _ = losses.map_energy(terms, w, I.latent_weight)
             opt.zero_grad()
             total.backward()
             opt.step()
@@ -281,42 +411,55 @@ class Fitter:
                 break
         return stop.best_z, hist
 
-    # -- stage 2 -------------------------------------------------------------------------------------------
-    def _stage2(self, z: torch.Tensor, target_pts: np.ndarray, rng) -> tuple[torch.Tensor, list]:
-        from .losses import latent_loss
+    def stage2(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray, *,
+               on_step: Callable[[int, torch.Tensor, float], None] | None = None) -> tuple[torch.Tensor, list[float]]:
+        """Step 3, Chamfer refinement (Eq. 10): Adam on the latent under ``losses.ChamferTarget``.
 
+        ``on_step(n, z, chamfer)`` is called after the n-th update with the updated latent and the Chamfer
+        of the latent before it (to watch the refinement). Returns the best latent seen and the Chamfer of
+        every step.
+        """
         I = self.cfg.infer
         if I.stage2_steps <= 0:
             return z, []
         z = z.clone().requires_grad_(True)
         opt = torch.optim.Adam([z], lr=I.stage2_lr)
-        sub = target_pts
-        if len(sub) > I.max_target_points:
-            sub = sub[rng.choice(len(sub), I.max_target_points, replace=False)]
-        ch = NNChamfer(sub, trim=I.chamfer_trim)
-        tpl = self._chamfer_points(rng)
+        target = self._target(inp, rotation)
+        tpl = self._chamfer_points(inp.rng)
         hist: list[float] = []
         stop = EarlyStop(z, I.patience, I.min_delta)
         for it in range(I.stage2_steps):
-            if self._past_deadline():
+            if self._cut(inp, f"stage 2 at step {it} of {I.stage2_steps}"):
                 break
-            d = self._deform(z, tpl)
-            a, b = ch(d)
-            total = a + b + I.latent_weight * latent_loss(z[None])
+            a, b = target(self._deform(z, tpl))
+            total = a + b + I.latent_weight * losses.latent_loss(z[None])
             opt.zero_grad()
             total.backward()
             opt.step()
             v = float(a.detach() + b.detach())
             hist.append(v)
+            if on_step is not None:
+                on_step(it + 1, z.detach().clone(), v)
             if stop.update(v, z):
                 break
         return stop.best_z, hist
 
+    @torch.no_grad()
+    def final_score(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray) -> float:
+        """Step 4: symmetric Chamfer (Eq. 10) of the fitted template to the input (how starts are compared)."""
+        target = self._target(inp, rotation)
+        a, b = target(self._deform(z, self._chamfer_points(inp.rng)))
+        return float(a + b)
+
+    @torch.no_grad()
+    def template_in_input_frame(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray) -> np.ndarray:
+        """(T, 3) the dense template deformed by latent ``z``, in the input's original frame."""
+        dense = self._deform(z, self.dense).numpy().astype(np.float64)
+        return inp.normalisation.invert(dense @ rotation)
+
     # -- public --------------------------------------------------------------------------------------------
     def cache_key(self, shape: Shape, seed: int = 0) -> str:
         """Key of a fit: geometry, checkpoint, inference config, dense template and the fit's seed."""
-        from .config import to_dict
-
         h = hashlib.sha256()
         h.update(_hash_arrays(shape.vertices, shape.faces).encode())
         h.update(f"seed={int(seed)}".encode())
@@ -328,111 +471,42 @@ class Fitter:
         return h.hexdigest()[:24]
 
     def fit(self, shape: Shape, *, seed: int = 0, use_cache: bool = True) -> FitResult:
-        """Fit one shape (mesh or cloud, original frame). See the module docstring for the stages."""
+        """Fit one shape (mesh or cloud, original frame): the steps of the module docstring, best start kept.
+
+        With ``use_cache`` a fit met before (this process, or the cache folder) is returned as it was; every
+        new fit is stored.
+        """
         if len(shape.vertices) < 10:
             raise InputError(f"{shape.name or 'input'}: too few points to fit ({len(shape.vertices)})")
         key = self.cache_key(shape, seed)
-        if use_cache and key in self._memory:  # a shape met again in another pair of the same run
-            return self._memory[key]
-        if use_cache and self.cache_dir is not None:
-            hit = self._load_cached(key, shape)
+        if use_cache:
+            hit = self.cache.get(key)
             if hit is not None:
-                self._memory[key] = hit
                 return hit
-        I = self.cfg.infer
-        rng = np.random.default_rng(seed)
-        torch.manual_seed(seed)
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-        vn, norm = normalise(np.asarray(shape.vertices, np.float64))
-        rotations = yaw_grid(I.n_rotations, I.rotation_flip) if I.rotation_search else [np.eye(3)]
-        self._deadline = t0 + I.time_budget_s if I.time_budget_s else None
-        n_starts = 1 if I.init == "mean" else I.n_restarts
-        starts = self._retrieve(vn, rotations, rng, n_best=n_starts)
-        timings["init"] = time.perf_counter() - t0
-        timings["stage1"] = timings["stage2"] = 0.0
+        inp = self.prepare(shape, seed)
+        starts = self.retrieve_starts(inp)
+        timings = {"init": time.perf_counter() - inp.t0, "stage1": 0.0, "stage2": 0.0}
         best = None
-        for k, (z0, R, _) in enumerate(starts):
-            if k > 0 and self._past_deadline():
+        for k, st in enumerate(starts):
+            if k > 0 and self._cut(inp, f"the restarts ({len(starts) - k} of {len(starts)} starts not tried)"):
                 break
-            vr = vn @ R.T
             t1 = time.perf_counter()
-            samples = None
-            if shape.is_mesh and I.use_sdr:
-                samples = self._mesh_samples(vr, shape.faces, seed)
-            shape_r = Shape(vertices=vr, faces=shape.faces, normals=None, name=shape.name)
-            z1, h1 = self._stage1(z0, shape_r, samples, rng)
+            z1, h1 = self.stage1(inp, st.latent, st.rotation)
             timings["stage1"] += time.perf_counter() - t1
             t2 = time.perf_counter()
-            z2, h2 = self._stage2(z1, vr, rng)
+            z2, h2 = self.stage2(inp, z1, st.rotation)
             timings["stage2"] += time.perf_counter() - t2
-            score = self._final_chamfer(z2, vr, rng)
+            score = self.final_score(inp, z2, st.rotation)
             if best is None or score < best[0]:
-                best = (score, z2, R, h1, h2, k)
+                best = (score, z2, st.rotation, h1, h2, k)
         score, z2, R, h1, h2, k_best = best
-        self._deadline = None
-        with torch.no_grad():
-            dense = self._deform(z2, self.dense).numpy().astype(np.float64)
-        res = FitResult(latent=z2, rotation=R, normalisation=norm,
-                        template_deformed=norm.invert(dense @ R),
+        res = FitResult(latent=z2, rotation=R, normalisation=inp.normalisation,
+                        template_deformed=self.template_in_input_frame(inp, z2, R),
                         history={"stage1": h1, "stage2": h2}, timings=timings, score=float(score), start=int(k_best),
                         n_starts=len(starts))
-        if self.cache_dir is not None:
-            self._save_cached(key, res)
-        self._memory[key] = res
+        self.cache.put(key, res)
         return res
-
-    @torch.no_grad()
-    def _final_chamfer(self, z: torch.Tensor, target_pts: np.ndarray, rng) -> float:
-        """Symmetric Chamfer of the fitted template to the input (how restarts are compared)."""
-        I = self.cfg.infer
-        sub = target_pts
-        if len(sub) > I.max_target_points:
-            sub = sub[rng.choice(len(sub), I.max_target_points, replace=False)]
-        a, b = NNChamfer(sub, trim=I.chamfer_trim)(self._deform(z, self._chamfer_points(rng)))
-        return float(a + b)
 
     def fit_many(self, shapes: list[Shape], *, seed: int = 0, progress: bool = True) -> list[FitResult]:
         """Fit N shapes once each (N fits, not N^2, for all pairs among them)."""
-        from tqdm.auto import tqdm
-
         return [self.fit(s, seed=seed) for s in tqdm(shapes, desc="fit", disable=not progress, unit="shape")]
-
-    def _mesh_samples(self, v: np.ndarray, f: np.ndarray, seed: int) -> dict:
-        from .data.sampling import preprocess_mesh
-
-        I = self.cfg.infer
-        return preprocess_mesh(v, f, n_surface=I.n_points * 2, n_volume=I.n_points * 8, seed=seed, normalise=False)
-
-    # -- cache ---------------------------------------------------------------------------------------------
-    def _cache_path(self, key: str) -> Path:
-        return self.cache_dir / f"fit-{key}.npz"
-
-    def _save_cached(self, key: str, res: FitResult) -> None:
-        from .data.cache import atomic_save_npz
-
-        self.cache_dir.mkdir(parents=True, exist_ok=True)
-        atomic_save_npz(self._cache_path(key), key=np.array(key), latent=res.latent.numpy(), rotation=res.rotation,
-                        centre=res.normalisation.centre, scale=np.array(res.normalisation.scale),
-                        template_deformed=res.template_deformed,
-                        history=np.array(json.dumps(res.history)), timings=np.array(json.dumps(res.timings)),
-                        score=np.array(res.score), start=np.array(res.start), n_starts=np.array(res.n_starts))
-
-    def _load_cached(self, key: str, shape: Shape) -> FitResult | None:
-        p = self._cache_path(key)
-        if not p.exists():
-            return None
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                if str(z["key"]) != key:
-                    raise ValueError("stale key")
-                res = FitResult(latent=torch.as_tensor(z["latent"]), rotation=z["rotation"],
-                                normalisation=Normalisation(centre=z["centre"], scale=float(z["scale"])),
-                                template_deformed=z["template_deformed"], history=json.loads(str(z["history"])),
-                                timings={"cached": 0.0}, score=float(z["score"]), start=int(z["start"]),
-                                n_starts=int(z["n_starts"]))
-            return res
-        except Exception as exc:  # corrupt or stale: refit
-            log.warning("fit cache %s unreadable (%s): refitting", p.name, exc)
-            p.unlink(missing_ok=True)
-            return None

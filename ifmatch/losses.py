@@ -1,21 +1,29 @@
-"""Loss terms of the training and test energies (Eq. 1, 5, 6, 7, 8, 10), unweighted, and their weighted sum.
+"""Loss terms of the training and test energies (Eq. 1, 5, 6, 7, 10), unweighted, and their weighted sums
+(Eq. 8 ``total_loss``, Eq. 9 ``map_energy``).
 
 Every function returns *unweighted* terms, averaged over points and shapes (the paper writes sums; means make
-the weights independent of the point count). The weights live in the config and ``total_loss`` is the one
-place where they are applied. L_SDR (Eq. 2-4) is in ``ifmatch.sdr``.
+the weights independent of the point count). The weights live in the config (``loss_weights``) and
+``total_loss`` is the one place where they are applied. L_SDR (Eq. 2-4) is in ``ifmatch.sdr``.
+
+Where each equation runs: ``sdf_batch`` draws the points of L_SDF (training, inference, notebook 02);
+``sdf_terms`` (Eq. 7), ``surface_loss`` (Eq. 1), ``smoothness_loss`` (Eq. 5) and ``volume_loss`` (Eq. 6) are
+summed by ``total_loss`` in every training step (Eq. 8); ``map_energy`` (Eq. 9) is stage 1 of inference;
+``ChamferTarget`` (Eq. 10, k-d trees) is stage 2, the retrieval of starting latents and a fit's final score.
 
 Term names used across the package (the keys ``total_loss`` expects):
 
 ``sdf_value``, ``sdf_offsurface``, ``sdf_normal``, ``sdf_eikonal`` (Eq. 7, grouped under the weight ``sdf``),
-``surf`` (Eq. 1), ``sdr`` (Eq. 4), ``smooth`` (Eq. 5), ``vol`` (Eq. 6), ``latent`` (auto-decoder prior),
-``chamfer`` (Eq. 10).
+``surf`` (Eq. 1), ``sdr`` (Eq. 4), ``sdr_surface`` (upstream's SDR on template surface points), ``smooth``
+(Eq. 5), ``vol`` (Eq. 6), ``latent`` (auto-decoder prior), ``chamfer`` (Eq. 10).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from .errors import InputError
 
@@ -116,6 +124,59 @@ def sdf_terms(pred: torch.Tensor, grad: torch.Tensor, gt_sdf: torch.Tensor, on_s
             inner = inner / gnorm.clamp(min=1e-8)
         normal = _masked_mean(1.0 - inner, on_surface)
     return {"sdf_value": value, "sdf_offsurface": offsurface, "sdf_normal": normal, "sdf_eikonal": eikonal}
+
+
+def sdf_batch(rng: np.random.Generator, surface_points: torch.Tensor, n_surface: int, *,
+              surface_normals: torch.Tensor | None = None, volume_points: torch.Tensor | None = None,
+              volume_sdf: torch.Tensor | None = None, n_volume: int = 0, n_uniform: int = 0,
+              generator: torch.Generator | None = None) -> dict[str, torch.Tensor | None]:
+    """The points of one shape at which L_SDF (Eq. 7) is evaluated in one step, with their ground truth.
+
+    The one SDF mini-batch builder: training (each shape of a batch), inference (stage 1 on a mesh or a point
+    cloud) and notebook 02 draw their points here. Surface samples come first (SDF 0, their normals), then
+    volume samples (known SDF), then uniform points in ``[-1, 1]^3`` (unknown SDF, NaN: they get only the
+    eikonal and off-surface terms; a point cloud has no signed distance).
+
+    Parameters
+    ----------
+    rng : numpy Generator
+        Draws the sample indices (with replacement): ``n_surface`` surface indices, then ``n_volume`` volume
+        indices.
+    surface_points : (Ns, 3) float tensor
+        Points on the surface (a mesh's surface samples, or a cloud's points).
+    n_surface : int
+    surface_normals : (Ns, 3) float tensor, optional
+        Their unit normals; None (a cloud): the batch has no normals (``sdf_normal`` is then an exact zero).
+    volume_points : (Nv, 3) float tensor, optional; volume_sdf : (Nv,) float tensor, optional
+        Volume samples and their signed distances (both or neither; needed when ``n_volume > 0``).
+    n_volume : int
+    n_uniform : int
+        Uniform points drawn with torch (``generator``, default torch's global generator).
+
+    Returns
+    -------
+    dict
+        ``sdf_x`` (N, 3), ``sdf_gt`` (N,) (NaN where unknown), ``sdf_on`` (N,) bool, ``sdf_normals`` (N, 3)
+        (zeros off the surface) or None, with ``N = n_surface + n_volume + n_uniform``.
+    """
+    if n_volume and (volume_points is None or volume_sdf is None):
+        raise InputError("sdf_batch: n_volume > 0 needs volume_points and volume_sdf")
+    a = torch.as_tensor(rng.integers(0, len(surface_points), size=n_surface))
+    xs, gts = [surface_points[a]], [torch.zeros(n_surface)]
+    nrm = None if surface_normals is None else [surface_normals[a]]
+    if n_volume:
+        b = torch.as_tensor(rng.integers(0, len(volume_points), size=n_volume))
+        xs.append(volume_points[b])
+        gts.append(volume_sdf[b])
+    if n_uniform:
+        xs.append(torch.rand(n_uniform, 3, generator=generator) * 2 - 1)
+        gts.append(torch.full((n_uniform,), float("nan")))
+    n_off = n_volume + n_uniform
+    if nrm is not None:
+        nrm = torch.cat([*nrm, torch.zeros(n_off, 3)])
+    return {"sdf_x": torch.cat(xs), "sdf_gt": torch.cat(gts),
+            "sdf_on": torch.cat([torch.ones(n_surface, dtype=torch.bool), torch.zeros(n_off, dtype=torch.bool)]),
+            "sdf_normals": nrm}
 
 
 def surface_loss(pred: torch.Tensor, target: torch.Tensor, squared: bool = False) -> torch.Tensor:
@@ -240,85 +301,119 @@ def latent_loss(z: torch.Tensor) -> torch.Tensor:
     return z.pow(2).sum(-1).mean()
 
 
-def _auto_chunk(b: int, m: int, budget: int = 1 << 24) -> int:
-    return max(1, budget // max(1, b * m))
+class ChamferTarget:
+    """A fixed point set ``B`` and its k-d tree, for the Chamfer distance (Eq. 10) of moving sets ``A``.
 
-
-def nearest_indices(a: torch.Tensor, b: torch.Tensor, chunk_size: int | None = None) -> torch.Tensor:
-    """Index of the nearest ``b`` point of each ``a`` point, per shape, in chunks over ``a`` (no gradient).
+    The one Chamfer of the package: the stage-2 refinement, the retrieval of starting latents and the final
+    score of a fit all call it. The tree over ``B`` is built once; the tree over ``A`` (a few thousand
+    deformed template points) is rebuilt every call. Only the nearest-neighbour *indices* come from the
+    trees; the distances are computed in torch from the gathered points, so gradients reach ``A`` (the same
+    gradient as differentiating the min).
 
     Parameters
     ----------
-    a : (B, N, 3) float tensor
-    b : (B, M, 3) float tensor
-    chunk_size : int, optional
-        ``a`` points per chunk (default: about 16M distances per chunk).
-
-    Returns
-    -------
-    (B, N) int64 tensor
+    points : (M, 3) array or tensor
+        ``B``, e.g. the input shape's points (data: detached, kept as float64 for the trees).
+    trim : float in [0, 1)
+        Fraction of the largest ``B -> A`` distances left out of ``b_to_a`` (robust to clutter; 0 = Eq. 10).
     """
-    return _nearest_both(a, b, chunk_size, need_ba=False)[0]
+
+    def __init__(self, points: np.ndarray | torch.Tensor, trim: float = 0.0):
+        p = points.detach().cpu().numpy() if isinstance(points, torch.Tensor) else np.asarray(points)
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+            raise InputError(f"chamfer: target points must be a non-empty (M, 3) array, got {p.shape}")
+        if not 0.0 <= float(trim) < 1.0:
+            raise InputError(f"chamfer: trim must be in [0, 1), got {trim}")
+        self.points_np = p.astype(np.float64)
+        self.points = torch.as_tensor(self.points_np, dtype=torch.float32)
+        self.tree = cKDTree(self.points_np)
+        self.trim = float(trim)
+        self._cast: dict = {}
+
+    def _points_like(self, a: torch.Tensor) -> torch.Tensor:
+        """The target in ``a``'s dtype and device (float32 tensors are kept; others cast from float64)."""
+        key = (a.dtype, a.device)
+        if key not in self._cast:
+            src = self.points if a.dtype == torch.float32 else torch.as_tensor(self.points_np)
+            self._cast[key] = src.to(device=a.device, dtype=a.dtype)
+        return self._cast[key]
+
+    def _n_kept(self) -> int:
+        return max(1, int(round(len(self.points_np) * (1 - self.trim))))
+
+    def __call__(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both halves of the squared-distance Chamfer between ``a`` and the target (means, not sums).
+
+        Parameters
+        ----------
+        a : (N, 3) float tensor
+            E.g. the deformed template ``t + D(t)``; gradients flow to it.
+
+        Returns
+        -------
+        a_to_b : () tensor, mean over ``a`` of ``min_b |a - b|^2``
+        b_to_a : () tensor, mean over the (kept) target points of ``min_a |a - b|^2``
+        """
+        if a.ndim != 2 or a.shape[-1] != 3 or len(a) == 0:
+            raise InputError(f"chamfer: moving points must be a non-empty (N, 3) tensor, got {tuple(a.shape)}")
+        a_np = a.detach().cpu().numpy().astype(np.float64)
+        b = self._points_like(a)
+        _, ia = self.tree.query(a_np, k=1, workers=1)
+        d_ab = ((a - b[torch.as_tensor(ia, device=a.device)]) ** 2).sum(-1)
+        _, ib = cKDTree(a_np).query(self.points_np, k=1, workers=1)
+        d_ba = ((b - a[torch.as_tensor(ib, device=a.device)]) ** 2).sum(-1)
+        if self.trim > 0:
+            d_ba = torch.topk(d_ba, self._n_kept(), largest=False).values
+        return d_ab.mean(), d_ba.mean()
+
+    def score(self, a: np.ndarray) -> float:
+        """``a_to_b + b_to_a`` without autograd, from the trees' float64 distances (for ranking fits).
+
+        Parameters
+        ----------
+        a : (N, 3) float array
+        """
+        a = np.asarray(a, np.float64)
+        d_ab, _ = self.tree.query(a, k=1, workers=1)
+        d_ba, _ = cKDTree(a).query(self.points_np, k=1, workers=1)
+        d_ba = d_ba ** 2
+        if self.trim > 0:
+            d_ba = np.sort(d_ba)[: self._n_kept()]
+        return float((d_ab ** 2).mean() + d_ba.mean())
 
 
-def _nearest_both(a: torch.Tensor, b: torch.Tensor, chunk_size: int | None, need_ba: bool = True):
-    if a.ndim != 3 or b.ndim != 3 or a.shape[-1] != 3 or b.shape[-1] != 3 or a.shape[0] != b.shape[0]:
-        raise InputError(f"chamfer: expected (B, N, 3) and (B, M, 3), got {tuple(a.shape)}, {tuple(b.shape)}")
-    if a.shape[1] == 0 or b.shape[1] == 0:
-        raise InputError("chamfer: empty point set")
-    B, N, _ = a.shape
-    M = b.shape[1]
-    c = chunk_size or _auto_chunk(B, M)
-    with torch.no_grad():
-        a_ = a.detach()
-        b_ = b.detach()
-        bb = b_.pow(2).sum(-1)  # (B, M)
-        idx_ab = torch.empty(B, N, dtype=torch.long, device=a.device)
-        best_ba = torch.full((B, M), float("inf"), dtype=a.dtype, device=a.device)
-        idx_ba = torch.zeros(B, M, dtype=torch.long, device=a.device)
-        for s in range(0, N, c):
-            ac = a_[:, s:s + c]
-            d2 = ac.pow(2).sum(-1)[..., None] + bb[:, None, :] - 2.0 * ac @ b_.transpose(1, 2)  # (B, c, M)
-            idx_ab[:, s:s + c] = d2.argmin(-1)
-            if need_ba:
-                val, arg = d2.min(1)  # (B, M)
-                better = val < best_ba
-                best_ba = torch.where(better, val, best_ba)
-                idx_ba = torch.where(better, arg + s, idx_ba)
-    return idx_ab, idx_ba
-
-
-def chamfer_terms(a: torch.Tensor, b: torch.Tensor, chunk_size: int | None = None
+def chamfer_terms(a: torch.Tensor, b: torch.Tensor | np.ndarray, *, trim: float = 0.0
                   ) -> tuple[torch.Tensor, torch.Tensor]:
     """Both halves of the bidirectional squared-distance Chamfer distance, Eq. 10 (means, not sums).
 
-    Nearest neighbours are found without autograd in chunks of ``a`` (never a full ``N x M`` matrix unless it
-    fits one chunk); the distances to the found neighbours are then recomputed with autograd, which gives
-    the same gradient as differentiating the min.
+    ``ChamferTarget(b, trim)(a)`` for one shape; for a batch, the mean over shapes of each half (every row has
+    the same point counts, so that is the mean over all points and shapes).
 
     Parameters
     ----------
-    a : (B, N, 3) float tensor
-        E.g. the deformed template ``D(t) + t``.
-    b : (B, M, 3) float tensor
-        E.g. the input shape's points.
-    chunk_size : int, optional
-        ``a`` points per chunk.
+    a : (N, 3) or (B, N, 3) float tensor
+        E.g. the deformed template ``D(t) + t``; gradients flow to it.
+    b : (M, 3) or (B, M, 3) float tensor or array
+        E.g. the input shape's points (data).
+    trim : float
+        See :class:`ChamferTarget`.
 
     Returns
     -------
-    a_to_b : () tensor, mean over ``a`` points and shapes of ``min_b |a - b|^2``
-    b_to_a : () tensor, mean over ``b`` points and shapes of ``min_a |a - b|^2``
+    a_to_b : () tensor, mean over ``a`` points (and shapes) of ``min_b |a - b|^2``
+    b_to_a : () tensor, mean over ``b`` points (and shapes) of ``min_a |a - b|^2``
     """
-    idx_ab, idx_ba = _nearest_both(a, b, chunk_size)
-    nb = b.gather(1, idx_ab[..., None].expand(-1, -1, 3))
-    na = a.gather(1, idx_ba[..., None].expand(-1, -1, 3))
-    return (a - nb).pow(2).sum(-1).mean(), (b - na).pow(2).sum(-1).mean()
+    if a.ndim == 2:
+        return ChamferTarget(b, trim)(a)
+    if a.ndim != 3 or len(b) != len(a) or np.ndim(b) != 3:
+        raise InputError(f"chamfer: expected (B, N, 3) and (B, M, 3), got {tuple(a.shape)}, {tuple(np.shape(b))}")
+    halves = [ChamferTarget(bi, trim)(ai) for ai, bi in zip(a, b)]
+    return torch.stack([h[0] for h in halves]).mean(), torch.stack([h[1] for h in halves]).mean()
 
 
-def chamfer_distance(a: torch.Tensor, b: torch.Tensor, chunk_size: int | None = None) -> torch.Tensor:
-    """Eq. 10: ``a_to_b + b_to_a`` of ``chamfer_terms``. Returns a () tensor."""
-    ab, ba = chamfer_terms(a, b, chunk_size)
+def chamfer_distance(a: torch.Tensor, b: torch.Tensor | np.ndarray, *, trim: float = 0.0) -> torch.Tensor:
+    """Eq. 10: ``a_to_b + b_to_a`` of :func:`chamfer_terms`. Returns a () tensor."""
+    ab, ba = chamfer_terms(a, b, trim=trim)
     return ab + ba
 
 
@@ -373,3 +468,59 @@ def total_loss(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float]
         ref = next(iter(terms.values()), None)
         total = torch.zeros(()) if ref is None else ref.new_zeros(())
     return total, weighted
+
+
+def loss_weights(loss_cfg) -> dict[str, float]:
+    """Weights of every named term of Eq. 8: Lambda_1 times SIREN's inner SDF weights, then Lambda_2..Lambda_5,
+    upstream's extra SDR on template surface points and the latent prior.
+
+    Parameters
+    ----------
+    loss_cfg : ``ifmatch.config.LossConfig``
+
+    Returns
+    -------
+    dict name -> float, the keys :func:`total_loss` expects for a training step.
+    """
+    L = loss_cfg
+    return {
+        "sdf_value": L.sdf * L.sdf_value,
+        "sdf_offsurface": L.sdf * L.sdf_offsurface,
+        "sdf_normal": L.sdf * L.sdf_normal,
+        "sdf_eikonal": L.sdf * L.sdf_eikonal,
+        "surf": L.surf,
+        "sdr": L.sdr,
+        "sdr_surface": L.sdr_surface,
+        "smooth": L.smooth,
+        "vol": L.vol,
+        "latent": L.latent,
+    }
+
+
+MAP_TERMS = (*SDF_TERMS, "sdr", "latent")
+"""Terms of the test-time MAP energy (Eq. 9 and the latent prior)."""
+
+
+def map_energy(terms: Mapping[str, torch.Tensor], weights: Mapping[str, float], latent_weight: float = 0.0
+               ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Eq. 9, the stage-1 energy of inference: ``Lambda_1 L_SDF + Lambda_3 L_SDR`` plus a latent prior.
+
+    Parameters
+    ----------
+    terms : mapping name -> () tensor
+        The four ``sdf_*`` terms of :func:`sdf_terms`, optionally ``sdr`` (inputs with a reliable signed
+        distance) and ``latent`` (:func:`latent_loss` of the fitted latent); nothing else.
+    weights : mapping name -> float
+        The training weights (:func:`loss_weights`): Eq. 9 uses the same Lambda_1 (with SIREN's inner
+        weights) and Lambda_3 as Eq. 8.
+    latent_weight : float
+        Weight of ``latent`` (``infer.latent_weight``; the paper has no prior term at test time: 0).
+
+    Returns
+    -------
+    total, weighted : as :func:`total_loss` (zero-weight terms are left out).
+    """
+    extra = sorted(set(terms) - set(MAP_TERMS))
+    if extra:
+        raise InputError(f"map_energy: terms {extra} are not in Eq. 9 (allowed: {list(MAP_TERMS)})")
+    return total_loss(terms, {k: (latent_weight if k == "latent" else weights[k]) for k in terms})

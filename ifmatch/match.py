@@ -5,6 +5,8 @@ template point j on the target's deformed template, then the nearest target poin
 
     p2p_src_to_tgt[x] = NN_target( D_tgt(t_j) ),   j = NN_{D_src(T)}(x)
 
+The command line (``ifmatch match``) is in :mod:`ifmatch.commands`.
+
 Works for mesh-mesh, mesh-cloud and cloud-cloud pairs (only the points are used). A per-point confidence
 comes from how well the fitted source explains x: the distance from x to its nearest deformed-template point
 (relative to the shape's size). Points farther than ``outlier_threshold`` (default 0.04 of the source's
@@ -14,7 +16,6 @@ explain them (clutter, outliers). None of the paper's baselines separates clutte
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +23,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError
 from .data.io import Shape
+from .errors import InputError
+from .infer import Fitter, inference_config
 
 
 @dataclass
@@ -104,13 +106,11 @@ class Matcher:
 
     def __init__(self, checkpoint: Path | None = None, *, overrides: list[str] | None = None,
                  cache_dir: Path | None = None, dense_subdiv: int | None = None):
-        from .config import apply_overrides
-        from .infer import Fitter
         from .train import load_model
 
         self.checkpoint = Path(checkpoint) if checkpoint else default_checkpoint()
         model, cfg, state = load_model(self.checkpoint)
-        cfg = apply_overrides(cfg, overrides or [])
+        cfg = inference_config(cfg, overrides or [])  # a step budget; a wall-clock cap only if asked for
         self.cfg = cfg
         template = template_of(state)
         self.template = template
@@ -152,49 +152,3 @@ def dense_template_points(vertices: np.ndarray, faces: np.ndarray, n_subdiv: int
     for _ in range(n_subdiv):
         v, f = trimesh.remesh.subdivide(v, f)
     return v
-
-
-# ----------------------------------------------------------------------------------------------------------
-def add_cli(sub) -> None:
-    p = sub.add_parser(
-        "match",
-        help="dense map between two shapes (meshes or point clouds)",
-        description="Fit both shapes with a trained model and write, for each source vertex/point in file "
-        "order, the 0-based index of the matched target vertex/point (-1 for flagged outliers).",
-    )
-    p.add_argument("source", type=Path, help="source mesh or point cloud (.ply .off .obj .stl .xyz .pts .npy)")
-    p.add_argument("target", type=Path, help="target mesh or point cloud")
-    p.add_argument("--out", required=True, type=Path, help="map file to write (one index per line)")
-    p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (default: the shipped model)")
-    p.add_argument("--flag-outliers", action="store_true", help="write -1 for source points flagged as outliers")
-    p.add_argument("--render", type=Path, default=None, help="write a colour-transfer picture (PNG)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override an inference setting, e.g. --set infer.rotation_search=true")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_cli_match)
-
-
-def _cli_match(args: argparse.Namespace) -> int:
-    from .data.io import load_shape, save_map
-
-    t_all = time.perf_counter()
-    src = load_shape(args.source)
-    tgt = load_shape(args.target)
-    matcher = Matcher(args.checkpoint, overrides=args.overrides)
-    res, t = matcher.match(src, tgt, seed=args.seed)
-    p2p = res.with_outliers_marked() if args.flag_outliers else res.p2p_src_to_tgt
-    save_map(args.out, p2p)
-    for who in ("source", "target"):
-        st = t[f"stages_{who}"]
-        stages = ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
-        print(f"fit {who}: {stages} (total {t['fit_' + who]:.2f} s, {t['starts_' + who]} starts)")
-    print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
-          + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
-    if args.render:
-        from .viz.render import render_pair_colour_transfer
-
-        render_pair_colour_transfer(src.vertices, src.faces, tgt.vertices, tgt.faces, p2p, path=args.render)
-        print(f"wrote {args.render}")
-    print(f"total {time.perf_counter() - t_all:.2f} s")
-    return 0
-

@@ -355,27 +355,34 @@ def rbf_interpolate(query: torch.Tensor, centres: torch.Tensor, values: torch.Te
     return sigma.to(query.dtype), info
 
 
-def interpolated_sdf(deformed: torch.Tensor, target_points: torch.Tensor, target_sdf: torch.Tensor, *,
-                     k: int = 8, kind: str = "multiquadric", eps0: float = DEFAULT_EPS0,
-                     knn: KnnIndex | None = None, knn_ids: Sequence[int] | None = None,
-                     **rbf_kwargs) -> tuple[torch.Tensor, dict]:
+def interpolated_sdf(deformed: torch.Tensor, target_points: torch.Tensor | Sequence[torch.Tensor],
+                     target_sdf: torch.Tensor | Sequence[torch.Tensor], *, k: int = 8, kind: str = "multiquadric",
+                     eps0: float = DEFAULT_EPS0, knn: KnnIndex | None = None, knn_ids: Sequence[int] | None = None,
+                     neighbours: torch.Tensor | None = None, **rbf_kwargs) -> tuple[torch.Tensor, dict]:
     """SDF of deformed points w.r.t. a target, by RBF interpolation of its K nearest SDF samples (Eq. 2-3).
+
+    The one RBF assembly of the package (neighbour search, gather, solve): training (L_SDR and upstream's
+    surface SDR), stage 1 of inference and notebook 03 call it.
 
     Parameters
     ----------
     deformed : (B, N, 3) float tensor
         Deformed template points ``t + D(t)``; gradients flow to it.
-    target_points : (B, M, 3) float tensor
-        The target's SDF samples (all of them, not a mini-batch subset, for dense neighbourhoods).
-    target_sdf : (B, M) float tensor
+    target_points : (B, M, 3) float tensor, or a sequence of B (M_b, 3) tensors
+        Each row's target SDF samples (all of them, not a mini-batch subset, for dense neighbourhoods); a
+        sequence lets rows have different sample counts (and avoids stacking a data set's samples).
+    target_sdf : (B, M) float tensor, or a sequence of B (M_b,) tensors
         Their signed distances (negative inside). Target points and values are data: they are detached.
     k : int
         Neighbours per point (paper / upstream: 8).
     kind, eps0 : see ``rbf_kernel``.
     knn : KnnIndex, optional
-        Prebuilt trees over ``target_points`` (built here if None).
+        Prebuilt trees over the targets (built here if None and ``neighbours`` is None).
     knn_ids : sequence of B ints, optional
-        Which stored shape of ``knn`` each batch row uses.
+        Which stored shape of ``knn`` each batch row uses (default: row ``b`` uses shape ``b``).
+    neighbours : (B, N, k) int64 tensor, optional
+        Precomputed neighbour indices into each row's target (e.g. ``knn.query`` run once and reused);
+        then no search is done here.
     **rbf_kwargs
         ``ridge``, ``max_cond``, ``fallback`` of ``rbf_interpolate``.
 
@@ -385,24 +392,33 @@ def interpolated_sdf(deformed: torch.Tensor, target_points: torch.Tensor, target
     info : dict (see ``rbf_interpolate``)
     """
     _check_points("deformed", deformed, 3)
-    _check_points("target_points", target_points, 3)
-    if target_sdf.shape != target_points.shape[:2]:
-        raise InputError(f"target_sdf must be {tuple(target_points.shape[:2])}, got {tuple(target_sdf.shape)}")
-    if deformed.shape[0] != target_points.shape[0]:
-        raise InputError(f"batch sizes differ: deformed {deformed.shape[0]}, target {target_points.shape[0]}")
-    M = target_points.shape[1]
-    if knn is None:
-        idx = knn_indices(deformed, target_points, k=k)
+    B = deformed.shape[0]
+    rows_p = [target_points[b] for b in range(len(target_points))]
+    rows_s = [target_sdf[b] for b in range(len(target_sdf))]
+    if len(rows_p) != B or len(rows_s) != B:
+        raise InputError(f"batch sizes differ: deformed {B}, target points {len(rows_p)}, target sdf {len(rows_s)}")
+    for b, (p, v) in enumerate(zip(rows_p, rows_s)):
+        _check_points(f"target_points[{b}]", p, 2)
+        if v.shape != p.shape[:1]:
+            raise InputError(f"target_sdf[{b}] must be {tuple(p.shape[:1])}, got {tuple(v.shape)}")
+    if neighbours is not None:
+        idx = neighbours
+        if idx.shape[:2] != deformed.shape[:2] or idx.ndim != 3:
+            raise InputError(f"neighbours must be (B, N, k) matching {tuple(deformed.shape[:2])}, "
+                             f"got {tuple(idx.shape)}")
+    elif knn is None:
+        if isinstance(target_points, torch.Tensor):
+            idx = knn_indices(deformed, target_points, k=k)
+        else:
+            idx = KnnIndex(rows_p).query(deformed, k=k)
     else:
-        rows = list(range(deformed.shape[0])) if knn_ids is None else list(knn_ids)
+        ids = list(range(B)) if knn_ids is None else [int(i) for i in knn_ids]
         sizes = knn.sizes()
-        for b, i in enumerate(rows):
-            if sizes[int(i)] != M:
-                raise InputError(f"knn shape {i} has {sizes[int(i)]} points but target row {b} has {M}")
-        idx = knn.query(deformed, k=k, ids=knn_ids)
-    B, N, _ = idx.shape
-    flat = idx.reshape(B, N * k)
-    tp = target_points.detach()
-    centres = tp.gather(1, flat[..., None].expand(B, N * k, 3)).reshape(B, N, k, 3)
-    values = target_sdf.detach().gather(1, flat).reshape(B, N, k)
+        for b, i in enumerate(ids):
+            if not 0 <= i < len(sizes) or sizes[i] != len(rows_p[b]):
+                raise InputError(f"knn shape {i} has {sizes[i] if 0 <= i < len(sizes) else 'no'} points but "
+                                 f"target row {b} has {len(rows_p[b])}")
+        idx = knn.query(deformed, k=k, ids=ids)
+    centres = torch.stack([p.detach()[n] for p, n in zip(rows_p, idx)])  # (B, N, k, 3)
+    values = torch.stack([v.detach()[n] for v, n in zip(rows_s, idx)])  # (B, N, k)
     return rbf_interpolate(deformed, centres, values, kind=kind, eps0=eps0, **rbf_kwargs)

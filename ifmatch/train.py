@@ -2,31 +2,35 @@
 
 One step, for a batch of B training shapes with latents z (B, L):
 
-- SDFNet on the shape's own samples: surface points (sdf 0, true normals) and volume points (signed
-  distances) -> the four L_SDF terms (Eq. 7).
+- SDFNet on the shape's own samples (``losses.sdf_batch``): surface points (sdf 0, true normals) and volume
+  points (signed distances) -> the four L_SDF terms (Eq. 7).
 - DeFieldNet on template surface samples t~ -> L_surf (Eq. 1) against the ground-truth images of t~ on the
   training mesh (same (face id, barycentric) pair on a mesh of the template's topology).
-- DeFieldNet on template volume samples t with their sdf sigma_t -> L_SDR (Eq. 2-4: RBF interpolation of
-  the shape's sdf samples at t + D(t)) and, through the Jacobian of D at t, L_smooth (Eq. 5) and L_vol (Eq. 6).
+- DeFieldNet on template volume samples t with their sdf sigma_t -> L_SDR (Eq. 2-4: ``sdr.interpolated_sdf``
+  of the shape's sdf samples at t + D(t)) and, through the Jacobian of D at t, L_smooth (Eq. 5) and L_vol
+  (Eq. 6).
 - The latent prior.
 
-Checkpoints are written atomically (``last.pt`` every ``checkpoint_every`` steps and at the end) with the
-resolved config beside them (``config.json``); ``--resume`` continues from ``last.pt`` with the same config
-and the same data order (each epoch's permutation and each step's point draws are functions of the seed and
-the step number alone). Multi-process training uses ``torch.distributed`` (``torchrun``; gloo on CPU, NCCL
-on GPU) with DistributedDataParallel; only rank 0 writes.
+``StepLoss`` returns the unweighted terms, ``train_step`` weights them (``losses.total_loss``, Eq. 8) and takes
+one optimiser step (``make_optimizer``); ``train`` is the loop around it. Checkpoints are written atomically
+(``last.pt`` every ``checkpoint_every`` steps and at the end) with the resolved config beside them
+(``config.json``); ``resume=True`` continues from ``last.pt`` with the same config and the same data order
+(each epoch's permutation and each step's point draws are functions of the seed and the step number alone).
+Multi-process training uses ``torch.distributed`` (``torchrun``; gloo on CPU, NCCL on GPU) with
+DistributedDataParallel; only rank 0 writes. The command line (``ifmatch train``) is in
+:mod:`ifmatch.commands`.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import logging
 import math
 import os
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,9 +38,21 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
+from tqdm.auto import tqdm
 
-from . import __version__
+from . import __version__, losses, sdr
+from .config import config_hash, from_dict, save_config
+from .data.cache import atomic_write
+from .data.io import load_mesh
+from .data.sampling import preprocess_cached, preprocess_many
 from .errors import CheckpointError, InputError
+from .losses import loss_weights, total_loss
+from .model import IFMatchModel
+
+__all__ = ["ShapeSamples", "TrainingSet", "make_batch", "loss_weights", "StepLoss", "make_optimizer",
+           "train_step", "step_indices", "train", "read_log", "load_training_set", "resume_key",
+           "check_out_dir", "steps_per_epoch", "epoch_permutation", "BUDGET_FIELDS",
+           "save_checkpoint", "read_checkpoint", "export_checkpoint", "describe_checkpoint", "load_model"]
 
 log = logging.getLogger(__name__)
 
@@ -117,65 +133,53 @@ class TrainingSet:
     def knn(self):
         """Nearest-neighbour structures over each shape's volume samples (built once, for L_SDR)."""
         if self._knn is None:
-            from .sdr import KnnIndex
-
-            self._knn = KnnIndex([s.volume_points for s in self.shapes])
+            self._knn = sdr.KnnIndex([s.volume_points for s in self.shapes])
         return self._knn
 
 
-def _draw(rng: np.random.Generator, n_avail: int, n: int) -> np.ndarray:
-    return rng.integers(0, n_avail, size=n)
 
 
 def make_batch(data: TrainingSet, idx: np.ndarray, cfg, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-    """Draw the points of one step for shapes ``idx`` (B,). Returns a dict of (B, N, ...) tensors."""
+    """Draw the points of one step for shapes ``idx`` (B,).
+
+    Per shape, in this order of draws from ``rng``: its L_SDF points (``losses.sdf_batch``: surface then
+    volume samples), template surface samples for L_surf, template volume samples for L_SDR / L_smooth / L_vol.
+
+    Returns
+    -------
+    dict of (B, N, ...) tensors: ``idx`` (B,), ``sdf_x``, ``sdf_gt``, ``sdf_on``, ``sdf_normals``,
+    ``t_surface``, ``t_surface_gt``, ``t_volume``, ``t_volume_sdf``.
+    """
     d = cfg.data
-    sdf_x, sdf_gt, sdf_on, sdf_n = [], [], [], []
-    t_s, t_s_gt, t_v, t_v_sdf = [], [], [], []
+    rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("sdf_x", "sdf_gt", "sdf_on", "sdf_normals", "t_surface",
+                                                         "t_surface_gt", "t_volume", "t_volume_sdf")}
     for i in idx:
         s = data.shapes[int(i)]
-        a = _draw(rng, len(s.surface_points), d.n_sdf_surface)
-        b = _draw(rng, len(s.volume_points), d.n_sdf_volume)
-        sdf_x.append(torch.cat([s.surface_points[a], s.volume_points[b]]))
-        sdf_gt.append(torch.cat([torch.zeros(len(a)), s.volume_sdf[b]]))
-        sdf_on.append(torch.cat([torch.ones(len(a), dtype=torch.bool), torch.zeros(len(b), dtype=torch.bool)]))
-        sdf_n.append(torch.cat([s.surface_normals[a], torch.zeros(len(b), 3)]))
-        c = _draw(rng, len(data.t_surface), d.n_surface)
-        t_s.append(data.t_surface[c])
-        t_s_gt.append(s.surface_targets[c])
-        e = _draw(rng, len(data.t_volume), d.n_sdr)
-        t_v.append(data.t_volume[e])
-        t_v_sdf.append(data.t_volume_sdf[e])
-    st = torch.stack
-    return {
-        "idx": torch.as_tensor(np.asarray(idx), dtype=torch.long),
-        "sdf_x": st(sdf_x), "sdf_gt": st(sdf_gt), "sdf_on": st(sdf_on), "sdf_normals": st(sdf_n),
-        "t_surface": st(t_s), "t_surface_gt": st(t_s_gt), "t_volume": st(t_v), "t_volume_sdf": st(t_v_sdf),
-    }
+        b = losses.sdf_batch(rng, s.surface_points, d.n_sdf_surface, surface_normals=s.surface_normals,
+                             volume_points=s.volume_points, volume_sdf=s.volume_sdf, n_volume=d.n_sdf_volume)
+        for k, v in b.items():
+            rows[k].append(v)
+        c = rng.integers(0, len(data.t_surface), size=d.n_surface)
+        rows["t_surface"].append(data.t_surface[c])
+        rows["t_surface_gt"].append(s.surface_targets[c])
+        e = rng.integers(0, len(data.t_volume), size=d.n_sdr)
+        rows["t_volume"].append(data.t_volume[e])
+        rows["t_volume_sdf"].append(data.t_volume_sdf[e])
+    return {"idx": torch.as_tensor(np.asarray(idx), dtype=torch.long), **{k: torch.stack(v) for k, v in rows.items()}}
 
 
 # ----------------------------------------------------------------------------------------------------------
 # the loss of one step
 # ----------------------------------------------------------------------------------------------------------
-def loss_weights(loss_cfg) -> dict[str, float]:
-    """Weights of every named term: Λ1 times SIREN's inner SDF weights, then Λ2..Λ5 and the latent prior."""
-    L = loss_cfg
-    return {
-        "sdf_value": L.sdf * L.sdf_value,
-        "sdf_offsurface": L.sdf * L.sdf_offsurface,
-        "sdf_normal": L.sdf * L.sdf_normal,
-        "sdf_eikonal": L.sdf * L.sdf_eikonal,
-        "surf": L.surf,
-        "sdr": L.sdr,
-        "sdr_surface": L.sdr_surface,
-        "smooth": L.smooth,
-        "vol": L.vol,
-        "latent": L.latent,
-    }
-
-
 class StepLoss(nn.Module):
-    """Wraps the model so that one ``forward(batch)`` returns every unweighted term (DDP needs a forward)."""
+    """Wraps the model so that one ``forward(batch)`` returns every unweighted term (DDP needs a forward).
+
+    Parameters
+    ----------
+    model : IFMatchModel
+    cfg : Config (its ``loss`` and ``model`` sections say which terms are on)
+    data : TrainingSet (the shapes' full volume samples and their k-d trees, for L_SDR)
+    """
 
     def __init__(self, model: nn.Module, cfg, data: TrainingSet | None):
         super().__init__()
@@ -185,33 +189,25 @@ class StepLoss(nn.Module):
 
     def _interpolate(self, deformed: torch.Tensor, idx: torch.Tensor):
         """Eq. 2-3: the SDF of each batch shape at ``deformed`` (B, N, 3), from its K nearest volume samples."""
-        from . import sdr
-
         L = self.cfg.loss
-        nb = self.data.knn().query(deformed, k=L.sdr_k, ids=idx.tolist())  # (B, N, k), no gradient
         shapes = [self.data.shapes[int(i)] for i in idx]
-        centres = torch.stack([s.volume_points[n] for s, n in zip(shapes, nb)])
-        values = torch.stack([s.volume_sdf[n] for s, n in zip(shapes, nb)])
-        return sdr.rbf_interpolate(deformed, centres, values, kind=L.sdr_kernel, eps0=L.sdr_eps0)
+        return sdr.interpolated_sdf(deformed, [s.volume_points for s in shapes], [s.volume_sdf for s in shapes],
+                                    k=L.sdr_k, kind=L.sdr_kernel, eps0=L.sdr_eps0, knn=self.data.knn(),
+                                    knn_ids=idx.tolist())
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        from . import losses, sdr
-
+        """The unweighted terms of Eq. 8 for one batch (``make_batch``); switched-off terms are exact zeros."""
         L = self.cfg.loss
         w = loss_weights(L)
         z = self.model.latents(batch["idx"])
         terms: dict[str, torch.Tensor] = {}
         zero = z.sum() * 0.0
-        use_sdf = getattr(self.cfg.model, "use_sdfnet", True) and any(
-            w[k] != 0 for k in ("sdf_value", "sdf_offsurface", "sdf_normal", "sdf_eikonal")
-        )
-        if use_sdf:
+        if self.cfg.model.use_sdfnet and any(w[k] != 0 for k in losses.SDF_TERMS):
             x = batch["sdf_x"].clone().requires_grad_(True)
             f = self.model.sdf(z, x)
             g = losses.spatial_gradient(f, x)
-            terms.update(
-                losses.sdf_terms(f, g, batch["sdf_gt"], batch["sdf_on"], batch["sdf_normals"], offsurface_c=L.offsurface_c)
-            )
+            terms.update(losses.sdf_terms(f, g, batch["sdf_gt"], batch["sdf_on"], batch["sdf_normals"],
+                                          offsurface_c=L.offsurface_c))
         else:
             terms.update(sdf_value=zero, sdf_offsurface=zero, sdf_normal=zero, sdf_eikonal=zero)
         # L_surf on template surface samples
@@ -225,27 +221,32 @@ class StepLoss(nn.Module):
             sig_s, _ = self._interpolate(pred, batch["idx"])
             terms["sdr_surface"] = sdr.sdr_loss(torch.zeros_like(sig_s), sig_s, eta=L.sdr_surface_eta)
         # template volume samples: SDR, smoothness, volume
-        need_jac = w["smooth"] != 0 or w["vol"] != 0
-        if w["sdr"] != 0 or need_jac:
-            t = batch["t_volume"].clone().requires_grad_(need_jac)
-            disp = self.model.displacement(z, t)
-            deformed = t + disp
-            if w["sdr"] != 0:
-                sig_hat, info = self._interpolate(deformed, batch["idx"])
-                terms["sdr"] = sdr.sdr_loss(batch["t_volume_sdf"], sig_hat, eta=L.sdr_eta)
-                self.last_ill_conditioned = int(info.get("n_ill_conditioned", 0))
-            else:
-                terms["sdr"] = zero
-            if need_jac:
-                J = losses.jacobian(disp, t)
-                terms["smooth"] = losses.smoothness_loss(J)
-                terms["vol"] = losses.volume_loss(J, form=L.volume_form)
-            else:
-                terms["smooth"] = terms["vol"] = zero
-        else:
-            terms["sdr"] = terms["smooth"] = terms["vol"] = zero
+        terms.update(self._volume_terms(z, batch, w, zero))
         terms["latent"] = losses.latent_loss(z)
         return terms
+
+    def _volume_terms(self, z, batch, w, zero) -> dict[str, torch.Tensor]:
+        """L_SDR (Eq. 4), L_smooth (Eq. 5) and L_vol (Eq. 6) on the template volume samples of the batch."""
+        L = self.cfg.loss
+        need_jac = w["smooth"] != 0 or w["vol"] != 0
+        if w["sdr"] == 0 and not need_jac:
+            return {"sdr": zero, "smooth": zero, "vol": zero}
+        out = {}
+        t = batch["t_volume"].clone().requires_grad_(need_jac)
+        disp = self.model.displacement(z, t)
+        if w["sdr"] != 0:
+            sig_hat, info = self._interpolate(t + disp, batch["idx"])
+            out["sdr"] = sdr.sdr_loss(batch["t_volume_sdf"], sig_hat, eta=L.sdr_eta)
+            self.last_ill_conditioned = int(info.get("n_ill_conditioned", 0))
+        else:
+            out["sdr"] = zero
+        if need_jac:
+            J = losses.jacobian(disp, t)
+            out["smooth"] = losses.smoothness_loss(J)
+            out["vol"] = losses.volume_loss(J, form=L.volume_form)
+        else:
+            out["smooth"] = out["vol"] = zero
+        return out
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -370,10 +371,6 @@ BUDGET_FIELDS = ("epochs", "max_steps", "max_minutes", "checkpoint_every", "log_
 
 def resume_key(cfg) -> str:
     """Hash of everything a resumed run must share with its checkpoint (all but ``BUDGET_FIELDS``)."""
-    from dataclasses import replace
-
-    from .config import config_hash
-
     base = replace(cfg.train, **{f: getattr(type(cfg.train)(), f) for f in BUDGET_FIELDS})
     return config_hash(replace(cfg, train=base, infer=type(cfg.infer)()))
 
@@ -387,6 +384,21 @@ def epoch_permutation(seed: int, epoch: int, n: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch, 7]).permutation(n)
 
 
+def step_indices(seed: int, step: int, n_shapes: int, batch_size: int, rank: int = 0, world: int = 1) -> np.ndarray:
+    """The training shapes of optimiser step ``step`` (0-based) on process ``rank`` of ``world``.
+
+    Epoch ``step // steps_per_epoch`` in the order of :func:`epoch_permutation`; the last partial batch of an
+    epoch wraps around to the epoch's first shapes; each process takes ``batch[rank::world]``.
+    """
+    spe = steps_per_epoch(n_shapes, batch_size)
+    epoch, k = divmod(step, spe)
+    perm = epoch_permutation(seed, epoch, n_shapes)
+    idx = perm[k * batch_size:(k + 1) * batch_size]
+    if len(idx) < batch_size:  # last partial batch: wrap around (same every time for this epoch)
+        idx = np.concatenate([idx, perm[: batch_size - len(idx)]])
+    return idx[rank::world]
+
+
 def check_out_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
     """Refuse to start a fresh run over an existing ``last.pt`` unless asked to (``overwrite``).
 
@@ -398,18 +410,85 @@ def check_out_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
                          "(overwrite=True) to start again from step 0, or choose another output folder")
 
 
+def make_optimizer(model: nn.Module, cfg) -> torch.optim.Optimizer:
+    """Adam over the hypernetworks (``train.lr``) and the latent table (``train.lr_latent``, default ``lr``)."""
+    T = cfg.train
+    params = [p for n, p in model.named_parameters() if not n.startswith("latents")]
+    return torch.optim.Adam(
+        [{"params": params, "lr": T.lr}, {"params": model.latents.parameters(), "lr": T.lr_latent or T.lr}]
+    )
+
+
+def train_step(model: nn.Module, step_loss: nn.Module, optimizer: torch.optim.Optimizer,
+               batch: dict[str, torch.Tensor], *, mark: Callable[[str], None] | None = None
+               ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """One optimiser step on Eq. 8: the terms of ``batch``, their weighted sum, backward, clip, Adam.
+
+    Parameters
+    ----------
+    model : IFMatchModel (its parameters are clipped when ``train.grad_clip`` is set)
+    step_loss : StepLoss, or a DistributedDataParallel around one
+    optimizer : from :func:`make_optimizer`
+    batch : from :func:`make_batch`, on the model's device
+    mark : callable, optional
+        Called with ``"forward"``, ``"backward"`` and ``"optimizer"`` as each phase ends (the train bench
+        times the phases with it).
+
+    Returns
+    -------
+    total : () tensor, the weighted energy (``losses.total_loss``); terms : dict of the unweighted terms
+    """
+    cfg = getattr(step_loss, "module", step_loss).cfg
+    terms = step_loss(batch)
+    total, _ = total_loss(terms, loss_weights(cfg.loss))
+    if mark:
+        mark("forward")
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    if mark:
+        mark("backward")
+    if cfg.train.grad_clip:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
+    optimizer.step()
+    if mark:
+        mark("optimizer")
+    return total, terms
+
+
+def _resume_from(ckpt: Path, cfg, data: TrainingSet, model: nn.Module, optimizer) -> int:
+    """Load model and optimizer state of a run to resume; returns its step (refuses another config or data)."""
+    state = read_checkpoint(ckpt)
+    if resume_key(from_dict(state["config"])) != resume_key(cfg):
+        raise CheckpointError(f"{ckpt} was made with another config; resume needs the same config "
+                              f"(see {ckpt.parent / 'config.json'})")
+    if state.get("data_fingerprint") != data.fingerprint():
+        raise CheckpointError(f"{ckpt} was trained on other data; resume needs the same training set")
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    log.info("resumed from %s at step %d", ckpt, int(state["step"]))
+    return int(state["step"])
+
+
+def _start_out_dir(out_dir: Path, cfg, step: int) -> None:
+    """Rank 0: the run folder, its config, and a log that holds exactly the steps up to ``step``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_config(out_dir / "config.json", cfg)
+    if step == 0 and (out_dir / "log.jsonl").exists():
+        (out_dir / "log.jsonl").unlink()
+    elif step > 0:
+        _truncate_log(out_dir / "log.jsonl", step)
+
+
 def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True, device: str = "cpu") -> dict:
-    """Train ``cfg`` on ``data``, writing ``out_dir/{last.pt, config.json, log.jsonl, loss_curves.png}``.
+          progress: bool = True, device: str = "cpu", on_finish: Callable[[Path], None] | None = None) -> dict:
+    """Train ``cfg`` on ``data``, writing ``out_dir/{last.pt, config.json, log.jsonl}``.
 
     Returns a summary dict (steps, seconds, last terms). Killing the process loses at most the steps since
     the last checkpoint; ``resume=True`` continues from ``out_dir/last.pt`` (same config required). A fresh
     run into a folder that already holds ``last.pt`` is an ``InputError`` unless ``overwrite=True``.
+    ``on_finish(out_dir)`` is called on rank 0 after the last checkpoint (the command line writes the loss
+    figure with it: :func:`ifmatch.commands.write_loss_figure`).
     """
-    from .config import from_dict, save_config
-    from .losses import total_loss
-    from .model import IFMatchModel
-
     out_dir = Path(out_dir)
     check_out_dir(out_dir, resume=resume, overwrite=overwrite)
     started_dist = _maybe_init_distributed()
@@ -421,42 +500,23 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
     if T.num_threads:
         torch.set_num_threads(T.num_threads)
     model = IFMatchModel(cfg.model, len(data)).to(device)
-    params = [p for n, p in model.named_parameters() if not n.startswith("latents")]
-    optimizer = torch.optim.Adam(
-        [{"params": params, "lr": T.lr}, {"params": model.latents.parameters(), "lr": T.lr_latent or T.lr}]
-    )
+    optimizer = make_optimizer(model, cfg)
     step = 0
     ckpt = out_dir / "last.pt"
     if resume and ckpt.exists():
-        state = read_checkpoint(ckpt)
-        if resume_key(from_dict(state["config"])) != resume_key(cfg):
-            raise CheckpointError(f"{ckpt} was made with another config; resume needs the same config (see {out_dir/'config.json'})")
-        if state.get("data_fingerprint") != data.fingerprint():
-            raise CheckpointError(f"{ckpt} was trained on other data; resume needs the same training set")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        step = int(state["step"])
-        log.info("resumed from %s at step %d", ckpt, step)
+        step = _resume_from(ckpt, cfg, data, model, optimizer)
     elif resume and rank == 0:
         log.warning("--resume given but %s does not exist: starting from scratch", ckpt)
     if rank == 0:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        save_config(out_dir / "config.json", cfg)
-        if step == 0 and (out_dir / "log.jsonl").exists():
-            (out_dir / "log.jsonl").unlink()
-        elif step > 0:
-            _truncate_log(out_dir / "log.jsonl", step)
+        _start_out_dir(out_dir, cfg, step)
     step_loss: nn.Module = StepLoss(model, cfg, data)
     if world > 1:
         step_loss = nn.parallel.DistributedDataParallel(step_loss, find_unused_parameters=True)
-    weights = loss_weights(cfg.loss)
     spe = steps_per_epoch(len(data), T.batch_size)
     total_steps = T.max_steps if T.max_steps else T.epochs * spe
     t0 = time.time()
     bar = None
     if progress and rank == 0:
-        from tqdm.auto import tqdm
-
         bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True)
     model.train()
     last_terms: dict[str, float] = {}
@@ -465,28 +525,15 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         if T.max_minutes and (time.time() - t0) > 60 * T.max_minutes:
             stopped = "time"
             break
-        epoch, k = divmod(step, spe)
-        perm = epoch_permutation(T.seed, epoch, len(data))
-        idx = perm[k * T.batch_size:(k + 1) * T.batch_size]
-        if len(idx) < T.batch_size:  # last partial batch: wrap around (same every time for this epoch)
-            idx = np.concatenate([idx, perm[: T.batch_size - len(idx)]])
-        idx = idx[rank::world]
-        rng = np.random.default_rng([T.seed, step, rank])
-        batch = make_batch(data, idx, cfg, rng)
-        batch = {k_: v.to(device) for k_, v in batch.items()}
-        terms = step_loss(batch)
-        total, weighted = total_loss(terms, weights)
-        optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        if T.grad_clip:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), T.grad_clip)
-        optimizer.step()
+        idx = step_indices(T.seed, step, len(data), T.batch_size, rank, world)
+        batch = make_batch(data, idx, cfg, np.random.default_rng([T.seed, step, rank]))
+        total, terms = train_step(model, step_loss, optimizer, {k: v.to(device) for k, v in batch.items()})
         step += 1
-        last_terms = {k_: float(v.detach()) for k_, v in terms.items()}
+        last_terms = {k: float(v.detach()) for k, v in terms.items()}
         last_terms["total"] = float(total.detach())
         if rank == 0:
             if step % T.log_every == 0 or step == total_steps:
-                row = {"step": step, "epoch": epoch, "seconds": round(time.time() - t0, 3), **last_terms}
+                row = {"step": step, "epoch": (step - 1) // spe, "seconds": round(time.time() - t0, 3), **last_terms}
                 with open(out_dir / "log.jsonl", "a") as fh:
                     fh.write(json.dumps(row) + "\n")
             if step % T.checkpoint_every == 0:
@@ -498,7 +545,8 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         bar.close()
     if rank == 0:
         save_checkpoint(ckpt, model, optimizer, cfg, step, data)
-        _write_loss_figure(out_dir)
+        if on_finish is not None:
+            on_finish(out_dir)
     if world > 1:
         dist.barrier()
     if started_dist:
@@ -523,8 +571,6 @@ def _truncate_log(path: Path, step: int) -> None:
         if int(row.get("step", 0)) <= step:
             keep.append(line)
     if len(keep) != len(lines):
-        from .data.cache import atomic_write
-
         atomic_write(path, lambda fh: fh.write("".join(x + "\n" for x in keep).encode()))
 
 
@@ -534,41 +580,12 @@ def read_log(path: Path) -> list[dict]:
         return [json.loads(line) for line in fh if line.strip()]
 
 
-def _write_loss_figure(out_dir: Path) -> None:
-    path = out_dir / "log.jsonl"
-    if not path.exists():
-        return
-    rows = read_log(path)
-    if not rows:
-        return
-    # a Figure of its own (Agg canvas), never pyplot: switching the global backend would make every later
-    # figure of a notebook that trains vanish
-    from matplotlib.figure import Figure
-
-    from .viz.plots import plot_loss_curves
-
-    from .viz.plots import BOOKKEEPING
-
-    # switched-off terms are exactly 0 and have no place on a log axis; the total goes on its own panel
-    terms = [k for k in rows[-1] if k not in BOOKKEEPING and k != "total"
-             and any(isinstance(r.get(k), (int, float)) and r.get(k) > 0 for r in rows)]
-    fig = Figure(figsize=(11, 4))
-    ax_terms, ax_total = fig.subplots(1, 2)
-    if terms:
-        plot_loss_curves(rows, ax=ax_terms, terms=terms, title="unweighted terms")
-    plot_loss_curves(rows, ax=ax_total, terms=["total"], title="weighted total (Eq. 8)")
-    fig.savefig(out_dir / "loss_curves.png", dpi=110, bbox_inches="tight")
-
-
 # ----------------------------------------------------------------------------------------------------------
 # from a humans folder to a TrainingSet
 # ----------------------------------------------------------------------------------------------------------
 def load_training_set(data_dir: Path, cfg, *, split: str = "train", workers: int = 1, limit: int | None = None,
                       progress: bool = True) -> TrainingSet:
     """Preprocess (cached) the template and the ``split`` shapes of a humans folder, and hold them in memory."""
-    from .data.io import load_mesh
-    from .data.sampling import preprocess_cached, preprocess_many
-
     data_dir = Path(data_dir)
     split_file = data_dir / "split.json"
     if not split_file.is_file():
@@ -589,50 +606,3 @@ def load_training_set(data_dir: Path, cfg, *, split: str = "train", workers: int
             shapes.append((n, {k: z[k] for k in ("vertices", "faces", "surface_points", "surface_normals",
                                                  "volume_points", "volume_sdf")}))
     return TrainingSet(template, shapes)
-
-
-def add_cli(sub) -> None:
-    p = sub.add_parser(
-        "train",
-        help="train latents and both hypernetworks from a humans folder",
-        description="Train the model (paper Eq. 8). Checkpoints OUT/last.pt atomically; --resume continues. "
-        "Run under torchrun for several processes/GPUs.",
-    )
-    p.add_argument("--preset", default="cpu", help="quick | cpu | paper (default: cpu)")
-    p.add_argument("--data", required=True, type=Path, help="folder written by `ifmatch data humans`")
-    p.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, figures)")
-    from .config import LOSS_WEIGHTS
-
-    p.add_argument("--loss-weights", default=None, choices=sorted(LOSS_WEIGHTS),
-                   help="replace the preset's whole loss section by a named weight set (config.LOSS_WEIGHTS): "
-                   "paper (the presets' default) or upstream (the public code's); --set applies after it")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config field, e.g. --set loss.sdr=0 (repeatable; strict)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    p.add_argument("--overwrite", action="store_true",
-                   help="start from step 0 even if OUT/last.pt exists (without it, or --resume, that is an error)")
-    p.add_argument("--limit", type=int, default=None, help="use only the first N training shapes")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--workers", type=int, default=2, help="preprocessing processes")
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_cli_train)
-
-
-def _cli_train(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from .config import apply_overrides, get_preset, loss_preset
-
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    cfg = get_preset(args.preset)
-    if args.loss_weights:
-        cfg = replace(cfg, loss=loss_preset(args.loss_weights))
-    cfg = apply_overrides(cfg, args.overrides)
-    check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)  # before minutes of preprocessing
-    data = load_training_set(args.data, cfg, limit=args.limit, workers=args.workers, progress=not args.no_progress)
-    summary = train(cfg, data, args.out, resume=args.resume, overwrite=args.overwrite,
-                    progress=not args.no_progress, device=args.device)
-    if summary["rank"] == 0:
-        print(json.dumps({k: v for k, v in summary.items() if k != "last"} | {"total": summary["last"].get("total")}))
-    return 0
-

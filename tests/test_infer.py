@@ -4,6 +4,7 @@ stopping, the fit cache, the yaw grid and the rotation search. A quick model tra
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -11,12 +12,14 @@ import torch
 from scipy.spatial import cKDTree
 
 from _fixtures import humans_dir, quick_run, train_set  # noqa: F401
-from ifmatch.config import apply_overrides
+from _synthetic import ellipsoid_mesh, ellipsoid_training_data, fake_mesh_samples, regression_config
+from ifmatch.config import PRESETS, apply_overrides, get_preset
 from ifmatch.data.corrupt import make_variant
-from ifmatch.errors import InputError
-from ifmatch.infer import FitResult, Fitter, NNChamfer, yaw_grid
 from ifmatch.data.io import Shape, load_shape
+from ifmatch.errors import InputError
+from ifmatch.infer import FitCache, FitResult, Fitter, inference_config, yaw_grid
 from ifmatch.match import template_of
+from ifmatch.model import IFMatchModel
 from ifmatch.train import load_model
 
 
@@ -122,9 +125,24 @@ def test_restarts_keep_the_best_start_and_the_time_budget_stops_early(loaded, te
     assert 0 <= three.start < 3
     # the best of three starts includes the first start, so it fits at least as well (same seed, same draws)
     assert three.score <= one.score * 1.05
-    tight = make_fitter(loaded, "infer.time_budget_s=0.01", "infer.patience=0", "infer.stage1_steps=500",
-                        "infer.stage2_steps=500", "infer.n_restarts=3").fit(test_meshes[0])
+
+
+def test_a_wall_clock_cap_only_on_request_and_it_says_what_it_cut(loaded, test_meshes, caplog):
+    assert all(p.infer.time_budget_s is None for p in PRESETS.values())  # every preset: a step budget
+    capped = apply_overrides(get_preset("cpu"), ["infer.time_budget_s=60"])
+    assert inference_config(capped).infer.time_budget_s is None  # a cap stored with a checkpoint is dropped
+    assert inference_config(capped, ["infer.time_budget_s=5"]).infer.time_budget_s == 5.0  # ... asked for: kept
+    with caplog.at_level(logging.WARNING, logger="ifmatch.infer"):
+        tight = make_fitter(loaded, "infer.time_budget_s=0.01", "infer.patience=0", "infer.stage1_steps=500",
+                            "infer.stage2_steps=500", "infer.n_restarts=3").fit(test_meshes[0])
     assert len(tight.history["stage1"]) + len(tight.history["stage2"]) < 50
+    cuts = [r.getMessage() for r in caplog.records if "cut" in r.getMessage()]
+    assert cuts and all("infer.time_budget_s=0.01 s cut" in m and "\n" not in m for m in cuts), cuts
+    assert any("stage 1 at step" in m or "stage 2 at step" in m for m in cuts)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="ifmatch.infer"):
+        make_fitter(loaded, "infer.stage1_steps=3", "infer.stage2_steps=3").fit(test_meshes[0])
+    assert not [r for r in caplog.records if "cut" in r.getMessage()]  # no cap: nothing cut, nothing said
 
 
 def test_early_stopping(loaded, test_meshes):
@@ -240,16 +258,140 @@ def test_rotation_search_recovers_yawed_input(loaded, test_meshes):
     assert c_search < 0.7 * c_plain, (c_search, c_plain)
 
 
-def test_nn_chamfer_matches_brute_force():
-    rng = np.random.default_rng(0)
-    b = rng.normal(size=(60, 3))
-    a = torch.tensor(rng.normal(size=(40, 3)), dtype=torch.float32, requires_grad=True)
-    d_ab, d_ba = NNChamfer(b)(a)
-    a_ = a.detach()
-    D = ((a_.double()[:, None] - torch.tensor(b)[None]) ** 2).sum(-1)
-    assert float(d_ab.detach()) == pytest.approx(float(D.min(1).values.mean()), rel=1e-5)
-    assert float(d_ba.detach()) == pytest.approx(float(D.min(0).values.mean()), rel=1e-5)
-    (d_ab + d_ba).backward()
-    assert a.grad is not None and torch.isfinite(a.grad).all() and a.grad.abs().sum() > 0
-    _, trimmed = NNChamfer(b, trim=0.5)(a.detach())
-    assert float(trimmed) < float(d_ba.detach())
+# ----------------------------------------------------------------------------------------------------------
+# the public steps of a fit
+# ----------------------------------------------------------------------------------------------------------
+def test_the_steps_of_a_fit_give_what_fit_gives(loaded, test_meshes, mesh_fit):
+    f = make_fitter(loaded)
+    shape = test_meshes[0]
+    inp = f.prepare(shape, seed=0)
+    starts = f.retrieve_starts(inp)
+    assert len(starts) == f.cfg.infer.n_restarts == mesh_fit.n_starts
+    assert [s.chamfer for s in starts] == sorted(s.chamfer for s in starts)
+    assert len({s.index for s in starts}) == len(starts)  # different training latents
+    for s in starts:
+        assert torch.equal(s.latent, f.train_latents[s.index])
+    best = None
+    for k, s in enumerate(starts):
+        z1, h1 = f.stage1(inp, s.latent, s.rotation)
+        z2, h2 = f.stage2(inp, z1, s.rotation)
+        score = f.final_score(inp, z2, s.rotation)
+        if best is None or score < best[0]:
+            best = (score, z2, s.rotation, h1, h2, k)
+    score, z2, R, h1, h2, k = best
+    assert (score, k, h1, h2) == (mesh_fit.score, mesh_fit.start, mesh_fit.history["stage1"],
+                                  mesh_fit.history["stage2"])
+    np.testing.assert_array_equal(f.template_in_input_frame(inp, z2, R), mesh_fit.template_deformed)
+
+
+def test_stage2_reports_each_step(loaded, test_meshes):
+    f = make_fitter(loaded, "infer.patience=0", "infer.min_delta=0", "infer.stage2_steps=6")
+    inp = f.prepare(test_meshes[1], seed=0)
+    s = f.retrieve_starts(inp)[0]
+    seen = []
+    z, hist = f.stage2(inp, s.latent, s.rotation, on_step=lambda n, z, c: seen.append((n, z, c)))
+    assert [n for n, _, _ in seen] == list(range(1, 7)) and [c for _, _, c in seen] == hist
+    assert not torch.equal(seen[0][1], seen[-1][1])  # the latent moves step by step
+    # the returned latent is the one kept with the lowest Chamfer: as before the refactor, the latent after the
+    # update of that step (EarlyStop sees the loss of the step and the updated latent)
+    assert torch.equal(z, seen[int(np.argmin(hist))][1])
+
+
+def test_fit_cache_object(tmp_path, mesh_fit):
+    c = FitCache(tmp_path / "fits")
+    assert c.get("k1") is None
+    c.put("k1", mesh_fit)
+    assert c.get("k1") is mesh_fit and (tmp_path / "fits" / "fit-k1.npz").exists()
+    again = FitCache(tmp_path / "fits").get("k1")  # another process: from the file
+    assert again.timings == {"cached": 0.0}
+    np.testing.assert_array_equal(again.template_deformed, mesh_fit.template_deformed)
+    mem = FitCache()
+    mem.put("k", mesh_fit)
+    assert mem.get("k") is mesh_fit and mem.folder is None
+
+
+# ----------------------------------------------------------------------------------------------------------
+# regression: a short fit stays what it was before the refactor of issue 13
+# ----------------------------------------------------------------------------------------------------------
+# Recorded with the code of commit 4a741d4 (before the refactor) by the calls of the test below, on the
+# project's 2-core x86-64 machine: a fresh regression_config() model (seed 0, latents x 100 so that retrieval
+# ranks clearly apart), the ellipsoid template, seed 3, input samples from _synthetic.fake_mesh_samples.
+RECORDED_FIT_MESH = {
+    "stage1": [
+        640.8458251953125, 627.887451171875, 598.85498046875, 635.81884765625, 642.5567016601562, 658.7943115234375
+    ],
+    "stage2": [
+        0.23155024647712708, 0.2315131425857544, 0.2314760982990265, 0.23143905401229858, 0.2314019501209259,
+        0.2313648909330368
+    ],
+    "latent": [
+        -0.891537606716156, -0.40996885299682617, -0.7963330149650574, 0.5687173008918762, 0.606134295463562,
+        0.4758617877960205, 1.9587197303771973, -1.0720552206039429, -0.08041733503341675, 0.11974452435970306,
+        -0.5970035791397095, -1.2409247159957886, -0.09322657436132431, -1.042542815208435, -0.30369752645492554,
+        0.24897682666778564
+    ],
+    "template_mean": [0.26540615591507166, -0.20145193682111606, 0.08924720403329889],
+    "template_rows": [
+        [0.38102193937939227, -0.2829701362806638, 0.5658093009136167],
+        [0.1406411119654251, -0.16434665270297294, -0.36576127767364003],
+        [0.6751897514767905, 0.017357588141225844, 0.27969442628669344],
+        [-0.04346442751486834, -0.5608706841850263, 0.11886335330807775],
+    ],
+    "score": 0.22935667634010315, "start": 0, "n_starts": 2,
+}
+RECORDED_FIT_CLOUD = {
+    "stage1": [
+        493.7842712402344, 493.2797546386719, 496.7408447265625, 457.9609680175781, 522.1253662109375,
+        500.27874755859375
+    ],
+    "stage2": [
+        0.16745442152023315, 0.16741374135017395, 0.16737312078475952, 0.1673324704170227, 0.16729184985160828,
+        0.16725125908851624
+    ],
+    "latent": [
+        -0.8933355212211609, -0.40890637040138245, -0.7958319783210754, 0.5677216053009033, 0.6019453406333923,
+        0.4767041504383087, 1.9603625535964966, -1.0727676153182983, -0.07937529683113098, 0.11427298933267593,
+        -0.5960220098495483, -1.2418746948242188, -0.09219053387641907, -1.043491244316101, -0.30265679955482483,
+        0.24789029359817505
+    ],
+    "template_mean": [0.24960350591085592, -0.19225700734816656, 0.087701717104345],
+    "template_rows": [
+        [0.3755027112348045, -0.281038840063084, 0.6069648035772139],
+        [0.11370931274757576, -0.1518533550571677, -0.40805227675415173],
+        [0.6959417206009425, 0.046166299754488854, 0.2952350989519865],
+        [-0.08685367881940148, -0.5838240458992507, 0.11992835595672391],
+    ],
+    "score": 0.1650918424129486, "start": 1, "n_starts": 2,
+}
+
+# Tolerance from float32 arithmetic (unit roundoff 6e-8): 12 Adam steps of the latent, each on means over
+# <= 2 * 128 points (plus 2,000 Chamfer targets) whose summation order may change with the CPU; the Chamfer
+# retrieval ranks the starts >= 1e-3 apart (relative), far above float32 noise.
+FIT_RTOL, FIT_ATOL = 2e-4, 1e-6
+
+
+@pytest.mark.parametrize("which", ["mesh", "cloud"])
+def test_short_fit_matches_the_values_recorded_before_the_refactor(monkeypatch, which):
+    cfg = regression_config()
+    template, shapes = ellipsoid_training_data()
+    torch.manual_seed(0)
+    model = IFMatchModel(cfg.model, len(shapes))
+    with torch.no_grad():
+        model.latents.weight.mul_(100.0)
+    n = cfg.infer.n_points
+    monkeypatch.setattr(Fitter, "input_samples", lambda self, v, f, seed: fake_mesh_samples(v, 2 * n, 8 * n, seed))
+    if which == "mesh":
+        v, f = ellipsoid_mesh(1)
+        shape, rec = Shape(vertices=v, faces=f, name="mesh"), RECORDED_FIT_MESH
+    else:
+        shape = Shape(vertices=ellipsoid_mesh(2, axes=(0.9, 1.2, 0.8), n_vertices=500)[0], name="cloud")
+        rec = RECORDED_FIT_CLOUD
+    r = Fitter(model, cfg, template).fit(shape, seed=3)
+    assert (r.start, r.n_starts) == (rec["start"], rec["n_starts"])
+    kw = dict(rtol=FIT_RTOL, atol=FIT_ATOL)
+    for stage in ("stage1", "stage2"):
+        np.testing.assert_allclose(r.history[stage], rec[stage], **kw, err_msg=stage)
+    np.testing.assert_allclose(r.score, rec["score"], **kw)
+    np.testing.assert_allclose(r.latent.numpy(), rec["latent"], **kw)
+    np.testing.assert_allclose(r.template_deformed[[0, 50, 100, 199]], rec["template_rows"], **kw)
+    np.testing.assert_allclose(r.template_deformed.mean(0), rec["template_mean"], **kw)

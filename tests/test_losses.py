@@ -2,18 +2,25 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from torch.func import jacrev, vmap
 
 from ifmatch.errors import InputError
+from ifmatch.config import LossConfig, loss_preset
 from ifmatch.losses import (
+    MAP_TERMS,
+    SDF_TERMS,
+    ChamferTarget,
     chamfer_distance,
     chamfer_terms,
     det3,
     jacobian,
     latent_loss,
-    nearest_indices,
+    loss_weights,
+    map_energy,
+    sdf_batch,
     sdf_terms,
     smoothness_loss,
     spatial_gradient,
@@ -231,33 +238,53 @@ def test_latent_loss():
 # ---------------------------------------------------------------- Eq. 10
 
 def brute_chamfer(a, b):
-    d = ((a[:, :, None] - b[:, None]) ** 2).sum(-1)
-    return d.min(2).values.mean(), d.min(1).values.mean()
+    """The dense oracle: every distance, then the minima."""
+    d = ((a[..., :, None, :] - b[..., None, :, :]) ** 2).sum(-1)
+    return d.min(-1).values.mean(), d.min(-2).values.mean()
 
 
-def test_chamfer_matches_brute_force_and_chunking_is_exact():
+def test_chamfer_matches_brute_force_values_and_gradients():
     g = torch.Generator().manual_seed(0)
     a0 = torch.rand(2, 37, 3, generator=g, dtype=torch.float64)
     b0 = torch.rand(2, 23, 3, generator=g, dtype=torch.float64)
     ref_ab, ref_ba = brute_chamfer(a0, b0)
     a_ref = a0.clone().requires_grad_()
-    b_ref = b0.clone().requires_grad_()
-    sum(brute_chamfer(a_ref, b_ref)).backward()
-    results = []
-    for chunk in (None, 1, 5, 37, 1000):
-        a = a0.clone().requires_grad_()
-        b = b0.clone().requires_grad_()
-        ab, ba = chamfer_terms(a, b, chunk_size=chunk)
-        assert ab.item() == pytest.approx(ref_ab.item(), rel=1e-12)
-        assert ba.item() == pytest.approx(ref_ba.item(), rel=1e-12)
-        (ab + ba).backward()
-        assert torch.allclose(a.grad, a_ref.grad) and torch.allclose(b.grad, b_ref.grad)
-        results.append((ab.item(), ba.item()))
-    assert len(set(results)) == 1  # bit-identical across chunk sizes
-    assert chamfer_distance(a0, b0, chunk_size=4).item() == pytest.approx((ref_ab + ref_ba).item(), rel=1e-12)
-    idx = nearest_indices(a0, b0, chunk_size=3)
-    assert torch.equal(idx, ((a0[:, :, None] - b0[:, None]) ** 2).sum(-1).argmin(-1))
-    assert chamfer_distance(a0, a0).item() == 0.0
+    sum(brute_chamfer(a_ref, b0)).backward()
+    a = a0.clone().requires_grad_()
+    ab, ba = chamfer_terms(a, b0)  # batched: the mean over shapes of each half
+    assert ab.item() == pytest.approx(ref_ab.item(), rel=1e-12)
+    assert ba.item() == pytest.approx(ref_ba.item(), rel=1e-12)
+    (ab + ba).backward()
+    assert torch.allclose(a.grad, a_ref.grad)
+    assert chamfer_distance(a0, b0.numpy()).item() == pytest.approx((ref_ab + ref_ba).item(), rel=1e-12)
+    assert chamfer_distance(a0[0], a0[0]).item() == 0.0
+    # one shape, the target's tree built once and reused; float32 moving points as in inference
+    t = ChamferTarget(b0[1].numpy())
+    for _ in range(2):
+        x = a0[1].float().clone().requires_grad_()
+        d_ab, d_ba = t(x)
+        r_ab, r_ba = brute_chamfer(x.detach().double(), b0[1].float().double())
+        assert d_ab.item() == pytest.approx(r_ab.item(), rel=1e-6) and d_ba.item() == pytest.approx(r_ba.item(), rel=1e-6)
+        (d_ab + d_ba).backward()
+        assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+    assert t.score(a0[1].numpy()) == pytest.approx((r_ab + r_ba).item(), rel=1e-6)
+
+
+def test_chamfer_trim_drops_the_largest_target_distances():
+    rng = np.random.default_rng(1)
+    b = rng.normal(size=(60, 3))
+    a = torch.tensor(rng.normal(size=(40, 3)))
+    d = ((a[:, None] - torch.tensor(b)[None]) ** 2).sum(-1).min(0).values  # (60,) target -> a
+    ab, ba = ChamferTarget(b, trim=0.25)(a)
+    assert ba.item() == pytest.approx(torch.sort(d).values[:45].mean().item(), rel=1e-12)
+    assert ab.item() == pytest.approx(brute_chamfer(a, torch.tensor(b))[0].item(), rel=1e-12)  # a -> b untouched
+    assert ChamferTarget(b, trim=0.25).score(a.numpy()) == pytest.approx((ab + ba).item(), rel=1e-12)
+    with pytest.raises(InputError, match="trim"):
+        ChamferTarget(b, trim=1.0)
+    with pytest.raises(InputError, match="non-empty"):
+        ChamferTarget(np.zeros((0, 3)))
+    with pytest.raises(InputError):
+        chamfer_terms(a[None], b)  # a batch needs a batch of targets
 
 
 # ---------------------------------------------------------------- Eq. 8 / 9
@@ -286,3 +313,54 @@ def test_total_loss_errors_name_the_culprits():
         total_loss(terms, {"surf": 1.0, "smooth": -1.0})
     with pytest.raises(InputError):
         total_loss(terms, {"surf": float("nan"), "smooth": 1.0})
+
+
+def test_loss_weights_are_lambda_times_inner_weights():
+    cfg = LossConfig(sdf=2.0, sdf_value=3.0, surf=7.0)
+    w = loss_weights(cfg)
+    assert w["sdf_value"] == 6.0 and w["sdf_eikonal"] == 2.0 * cfg.sdf_eikonal and w["surf"] == 7.0
+    assert set(w) == {*SDF_TERMS, "surf", "sdr", "sdr_surface", "smooth", "vol", "latent"}
+    up = loss_weights(loss_preset("upstream"))
+    assert up["sdr_surface"] == 200.0 and up["latent"] == 1e6 / 256
+
+
+def test_map_energy_is_eq9_plus_the_prior():
+    p = torch.tensor(1.5, requires_grad=True)
+    terms = {k: p * (i + 1) for i, k in enumerate(SDF_TERMS)} | {"sdr": p * 10.0, "latent": p * 100.0}
+    w = loss_weights(LossConfig())
+    total, weighted = map_energy(terms, w, latent_weight=0.5)
+    expected = sum(w[k] * (i + 1) * 1.5 for i, k in enumerate(SDF_TERMS)) + w["sdr"] * 15.0 + 0.5 * 150.0
+    assert total.item() == pytest.approx(expected)
+    assert set(weighted) == set(MAP_TERMS)
+    # the paper's test energy has no prior (weight 0: left out) and SDR only where the input has an SDF
+    total, weighted = map_energy({k: terms[k] for k in (*SDF_TERMS, "latent")}, w)
+    assert "latent" not in weighted and "sdr" not in weighted
+    assert total.item() == pytest.approx(sum(w[k] * (i + 1) * 1.5 for i, k in enumerate(SDF_TERMS)))
+    with pytest.raises(InputError, match="surf"):
+        map_energy({**terms, "surf": p}, w)  # L_surf has no place at test time (no ground truth)
+
+
+def test_sdf_batch_mesh_and_cloud():
+    g = torch.Generator().manual_seed(0)
+    sp, sn = torch.rand(50, 3, generator=g), torch.rand(50, 3, generator=g)
+    vp, vs = torch.rand(80, 3, generator=g), torch.rand(80, generator=g) - 0.5
+    b = sdf_batch(np.random.default_rng(3), sp, 7, surface_normals=sn, volume_points=vp, volume_sdf=vs, n_volume=5)
+    r = np.random.default_rng(3)
+    ia, ib = r.integers(0, 50, 7), r.integers(0, 80, 5)  # the draws, in this order
+    assert torch.equal(b["sdf_x"], torch.cat([sp[ia], vp[ib]]))
+    assert torch.equal(b["sdf_gt"], torch.cat([torch.zeros(7), vs[ib]]))
+    assert b["sdf_on"].tolist() == [True] * 7 + [False] * 5
+    assert torch.equal(b["sdf_normals"], torch.cat([sn[ia], torch.zeros(5, 3)]))
+    # a cloud: no normals, uniform points in [-1, 1]^3 with unknown SDF, from torch's generator
+    c = sdf_batch(np.random.default_rng(3), sp, 7, n_uniform=9, generator=torch.Generator().manual_seed(5))
+    assert c["sdf_normals"] is None and c["sdf_x"].shape == (16, 3) and c["sdf_on"].sum() == 7
+    assert torch.isnan(c["sdf_gt"][7:]).all() and (c["sdf_gt"][:7] == 0).all()
+    assert torch.equal(c["sdf_x"][7:], torch.rand(9, 3, generator=torch.Generator().manual_seed(5)) * 2 - 1)
+    assert c["sdf_x"][7:].abs().max() <= 1
+    # the batch feeds sdf_terms as it is
+    x = c["sdf_x"][None].clone().requires_grad_()
+    f = x.norm(dim=-1) - 0.5
+    t = sdf_terms(f, spatial_gradient(f, x), c["sdf_gt"][None], c["sdf_on"][None], None)
+    assert t["sdf_normal"].item() == 0.0 and t["sdf_eikonal"].item() == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(InputError, match="volume"):
+        sdf_batch(np.random.default_rng(0), sp, 3, n_volume=2)

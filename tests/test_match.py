@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from _fixtures import humans_dir, quick_run, run_ifmatch, train_set  # noqa: F401
 from ifmatch import cli
@@ -249,3 +250,25 @@ def test_cli_errors_in_a_fresh_process_have_no_traceback(files, tmp_path):
     p = run_ifmatch("match", nan, files["mesh1"], "--out", tmp_path / "m.txt", "--checkpoint", tmp_path / "x.pt")
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+@pytest.mark.slow
+def test_same_input_and_seed_give_the_same_map_in_one_process_and_in_two(files, quick_run, tmp_path):
+    """Issue 15: a fit's budget is its step count (no wall-clock cap by default), so the map of the same input
+    and seed on the same machine is the same, whether fitted twice in one process or by two processes."""
+    src, tgt = load_shape(files["mesh0"]), load_shape(files["cloud1"])
+    assert Matcher(quick_run["ckpt"]).cfg.infer.time_budget_s is None
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the subprocesses (OMP_NUM_THREADS=1): the same kernels add up the same way
+    try:
+        maps = [Matcher(quick_run["ckpt"]).match(src, tgt)[0].p2p_src_to_tgt for _ in range(2)]  # no cache
+    finally:
+        torch.set_num_threads(threads)
+    np.testing.assert_array_equal(maps[0], maps[1])
+    for i in range(2):
+        p = run_ifmatch("match", files["mesh0"], files["cloud1"], "--out", tmp_path / f"map{i}.txt",
+                        "--checkpoint", quick_run["ckpt"], timeout=1800)  # a hang guard, not a timing
+        assert p.returncode == 0, p.stderr[-2000:]
+    first, second = (load_map(tmp_path / f"map{i}.txt") for i in range(2))
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(first, maps[0])

@@ -255,3 +255,30 @@ def test_knn_index_prebuilt_and_ids():
         index.query(q, k=4, ids=[0])
     with pytest.raises(InputError):
         interpolated_sdf(q.float(), pts[:, :100], sdf[:, :100], knn=index, knn_ids=[2, 0])
+
+
+def test_interpolated_sdf_rows_of_their_own_and_precomputed_neighbours():
+    # the training case: each batch row interpolates in its own shape's samples (different counts allowed),
+    # found by a prebuilt index over a data set; and the same neighbours passed in precomputed
+    g = torch.Generator().manual_seed(6)
+    shapes = [torch.rand(n, 3, generator=g) * 2 - 1 for n in (300, 250, 400)]
+    sdfs = [s.norm(dim=-1) - 0.5 for s in shapes]
+    index = KnnIndex(shapes)
+    q = (torch.rand(2, 30, 3, generator=g) * 2 - 1).requires_grad_()
+    rows = [2, 1]
+    a, info = interpolated_sdf(q, [shapes[i] for i in rows], [sdfs[i] for i in rows], k=8, knn=index, knn_ids=rows)
+    assert a.shape == (2, 30) and info["n_systems"] == 60
+    # the oracle: per row, the hand-gathered neighbours through rbf_interpolate
+    for b, i in enumerate(rows):
+        nb = brute_knn(q[b:b + 1].detach().double(), shapes[i][None].double(), 8)[0]
+        ref, _ = rbf_interpolate(q[b:b + 1], shapes[i][nb][None], sdfs[i][nb][None])
+        assert torch.allclose(a[b], ref[0], atol=1e-6)
+    nb = index.query(q, k=8, ids=rows)
+    c, _ = interpolated_sdf(q, [shapes[i] for i in rows], [sdfs[i] for i in rows], neighbours=nb)
+    assert torch.equal(a, c)
+    c.sum().backward()  # gradients reach the query through the final kernel evaluation
+    assert torch.isfinite(q.grad).all() and q.grad.abs().sum() > 0
+    with pytest.raises(InputError, match="neighbours"):
+        interpolated_sdf(q, [shapes[2], shapes[1]], [sdfs[2], sdfs[1]], neighbours=nb[:, :5])
+    with pytest.raises(InputError, match="batch sizes"):
+        interpolated_sdf(q, [shapes[2]], [sdfs[2]])

@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from _fixtures import QUICK_STEPS, humans_dir, quick_cfg, quick_run, subprocess_env, train_set  # noqa: F401
+from _synthetic import ellipsoid_training_data, regression_config
 from ifmatch import __version__, cli
 from ifmatch import train as T
 from ifmatch.errors import CheckpointError, InputError
@@ -52,8 +53,9 @@ def test_quick_loss_falls(quick_run):
         first, last = v[:10].mean(), v[-10:].mean()
         assert last < 0.8 * first, f"{k}: first 10 mean {first:.4g}, last 10 mean {last:.4g}"
     assert quick_run["summary"]["steps"] == QUICK_STEPS
-    for name in ("last.pt", "config.json", "log.jsonl", "loss_curves.png"):
+    for name in ("last.pt", "config.json", "log.jsonl"):
         assert (quick_run["dir"] / name).stat().st_size > 0
+    assert not (quick_run["dir"] / "loss_curves.png").exists()  # figures are the command line's (on_finish)
 
 
 def test_same_seed_same_losses(train_set, quick_run, tmp_path):
@@ -62,6 +64,92 @@ def test_same_seed_same_losses(train_set, quick_run, tmp_path):
     assert _losses(rows) == _losses(quick_run["rows"][:5])
     other = _short_run(train_set, tmp_path / "b", "train.seed=1", steps=2)
     assert other[0]["total"] != rows[0]["total"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# regression: the losses of the first steps stay what they were before the refactor of issue 13
+# ----------------------------------------------------------------------------------------------------------
+# Recorded with the code of commit 4a741d4 (before the one-function-per-equation refactor of issue 13), by the
+# calls of the test below, on the project's 2-core x86-64 machine.
+RECORDED_TRAIN_PAPER = {  # term -> its value at steps 1, 2, 3
+    "sdf_value": [0.2307417392730713, 0.1369244009256363, 0.09703858941793442],
+    "sdf_offsurface": [7.250463909258542e-07, 0.020451487973332405, 0.1737152636051178],
+    "sdf_normal": [1.0608350038528442, 0.7993869185447693, 0.6791354417800903],
+    "sdf_eikonal": [0.7346963286399841, 0.6069552302360535, 0.5637782216072083],
+    "surf": [0.5968332886695862, 0.5726826190948486, 0.5575568675994873],
+    "sdr_surface": [-0.0, -0.0, -0.0],
+    "sdr": [0.037722572684288025, 0.03384392336010933, 0.0409555546939373],
+    "smooth": [0.020974621176719666, 0.04422634094953537, 0.08566026389598846],
+    "vol": [0.008320512250065804, 0.06082293391227722, 0.12328991293907166],
+    "latent": [0.0012173019349575043, 0.0012307733995839953, 0.0012054627295583487],
+    "total": [1135.6175537109375, 812.5758666992188, 688.31005859375],
+}
+RECORDED_TRAIN_UPSTREAM = {  # term -> its value at steps 1, 2, 3
+    "sdf_value": [0.2307417392730713, 0.13698239624500275, 0.09602544456720352],
+    "sdf_offsurface": [7.250463909258542e-07, 0.020365893840789795, 0.19678455591201782],
+    "sdf_normal": [1.0608350038528442, 0.7993749976158142, 0.6514410972595215],
+    "sdf_eikonal": [0.7346963286399841, 0.6069214940071106, 0.5685140490531921],
+    "surf": [0.3914516270160675, 0.3652213215827942, 0.3445625901222229],
+    "sdr_surface": [0.04036020115017891, 0.0364711657166481, 0.04570116847753525],
+    "sdr": [0.033574655652046204, 0.03006409853696823, 0.03618864715099335],
+    "smooth": [0.020974621176719666, 0.045433491468429565, 0.08979304134845734],
+    "vol": [1.0, 1.000007152557373, 1.0000739097595215],
+    "latent": [0.0012173019349575043, 0.0011734673753380775, 0.0009609205299057066],
+    "total": [2812.049072265625, 2375.73828125, 2223.531982421875],
+}
+
+# Tolerance from float32 arithmetic: unit roundoff u = 6e-8; each term is a mean over at most
+# B * (n_sdf_surface + n_sdf_volume) = 3072 float32 values whose summation order may change with the CPU's
+# vector width and the thread count (relative error <= n * u = 1.8e-4 in the worst case, ~sqrt(n) * u = 3e-6
+# typically), carried through two Adam updates, which normalise the gradient and so do not amplify relative
+# errors. A changed draw, weight or term moves these values by far more (checked by breaking each).
+TRAIN_RTOL, TRAIN_ATOL = 2e-4, 1e-9
+
+
+@pytest.mark.parametrize("loss", ["paper", "upstream"])
+def test_training_losses_match_the_values_recorded_before_the_refactor(tmp_path, loss):
+    template, shapes = ellipsoid_training_data()
+    T.train(regression_config(loss), T.TrainingSet(template, shapes), tmp_path, progress=False)
+    rows = T.read_log(tmp_path / "log.jsonl")
+    assert _steps_of(rows) == [1, 2, 3]
+    recorded = RECORDED_TRAIN_PAPER if loss == "paper" else RECORDED_TRAIN_UPSTREAM
+    assert set(rows[0]) - {"step", "epoch", "seconds"} == set(recorded)
+    for term, values in recorded.items():
+        np.testing.assert_allclose([r[term] for r in rows], values, rtol=TRAIN_RTOL, atol=TRAIN_ATOL, err_msg=term)
+
+
+def test_train_step_is_one_adam_step_on_the_weighted_terms():
+    template, shapes = ellipsoid_training_data(n_shapes=4)
+    data = T.TrainingSet(template, shapes)
+    cfg = regression_config("upstream")
+    torch.manual_seed(0)
+    model = IFMatchModel(cfg.model, len(data))
+    opt = T.make_optimizer(model, cfg)
+    assert [g["lr"] for g in opt.param_groups] == [cfg.train.lr, cfg.train.lr_latent]
+    assert sum(len(g["params"]) for g in opt.param_groups) == len(list(model.parameters()))
+    step_loss = T.StepLoss(model, cfg, data)
+    batch = T.make_batch(data, np.arange(4), cfg, np.random.default_rng(0))
+    before = model.latents.weight.detach().clone()
+    phases = []
+    total, terms = T.train_step(model, step_loss, opt, batch, mark=phases.append)
+    assert phases == ["forward", "backward", "optimizer"]
+    w = T.loss_weights(cfg.loss)
+    assert total.item() == pytest.approx(sum(w[k] * v.item() for k, v in terms.items()), rel=1e-5)
+    assert not torch.equal(model.latents.weight, before)  # the latents moved ...
+    again, _ = T.train_step(model, step_loss, opt, batch)
+    assert again.item() < total.item()  # ... and the same batch now costs less
+
+
+def test_step_indices_cover_each_epoch_and_split_across_processes():
+    n, bs = 10, 4
+    spe = T.steps_per_epoch(n, bs)
+    for epoch in range(2):
+        seen = np.concatenate([T.step_indices(0, epoch * spe + k, n, bs) for k in range(spe)])
+        assert len(seen) == spe * bs and set(seen) == set(range(n))  # the last batch wraps around
+        np.testing.assert_array_equal(seen[:n], T.epoch_permutation(0, epoch, n))
+    full = T.step_indices(0, 1, n, bs)
+    np.testing.assert_array_equal(np.sort(np.concatenate([T.step_indices(0, 1, n, bs, r, 2) for r in range(2)])),
+                                  np.sort(full))
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -357,18 +357,18 @@ def _bench_train_args(p: argparse.ArgumentParser) -> None:
 def bench_train(args: argparse.Namespace) -> dict[str, Any]:
     """Seconds per training step of a preset on synthetic data, its achieved matmul rate and peak memory.
 
-    Runs what :func:`ifmatch.train.train` runs per step (``make_batch``, ``StepLoss``, ``total_loss``,
-    ``backward``, Adam) on a :func:`fake_training_set` of ``batch_size`` shapes with the preset's sizes and a
-    model whose latent table has the preset's ``n_train`` rows. ``gflops`` = :func:`train_step_flops` /
+    Runs what :func:`ifmatch.train.train` runs per step (``make_batch``, then ``train_step``: ``StepLoss``,
+    ``total_loss``, ``backward``, Adam from ``make_optimizer``) on a :func:`fake_training_set` of
+    ``batch_size`` shapes with the preset's sizes and a model whose latent table has the preset's ``n_train``
+    rows. ``gflops`` = :func:`train_step_flops` /
     ``seconds_per_step``; ``flop_ratio`` = that over :func:`bmm_reference_gflops` timed in the same run.
     """
     import numpy as np
     import torch
 
     from ifmatch.config import apply_overrides, get_preset
-    from ifmatch.losses import total_loss
     from ifmatch.model import IFMatchModel
-    from ifmatch.train import StepLoss, loss_weights, make_batch
+    from ifmatch.train import StepLoss, make_batch, make_optimizer, train_step
 
     tiny = bool(args.tiny)
     preset = "quick" if tiny and args.preset == "cpu" else args.preset
@@ -391,11 +391,8 @@ def bench_train(args: argparse.Namespace) -> dict[str, Any]:
     data.knn()  # k-d trees are built once per training run, not per step
     setup_s = time.perf_counter() - t0
     model = IFMatchModel(cfg.model, cfg.data.n_train).to(device)
-    params = [p for n, p in model.named_parameters() if not n.startswith("latents")]
-    opt = torch.optim.Adam([{"params": params, "lr": cfg.train.lr},
-                            {"params": model.latents.parameters(), "lr": cfg.train.lr_latent or cfg.train.lr}])
+    opt = make_optimizer(model, cfg)
     step_loss = StepLoss(model, cfg, data)
-    weights = loss_weights(cfg.loss)
     model.train()
     rng = np.random.default_rng(0)
     phases = {"batch": [], "forward": [], "backward": [], "optimizer": []}
@@ -412,17 +409,15 @@ def bench_train(args: argparse.Namespace) -> dict[str, Any]:
         batch = {k: v.to(device) for k, v in batch.items()}
         _sync(device)
         tb = time.perf_counter()
-        terms = step_loss(batch)
-        total, _ = total_loss(terms, weights)
-        _sync(device)
-        tc = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        total.backward()
-        _sync(device)
-        td = time.perf_counter()
-        opt.step()
-        _sync(device)
-        te, c1 = time.perf_counter(), time.process_time()
+        ends: dict[str, float] = {}  # train_step's phases: forward, backward, optimizer
+
+        def mark(phase: str) -> None:
+            _sync(device)
+            ends[phase] = time.perf_counter()
+
+        total, _ = train_step(model, step_loss, opt, batch, mark=mark)
+        tc, td, te = ends["forward"], ends["backward"], ends["optimizer"]
+        c1 = time.process_time()
         msg = ""
         if it >= warmup:
             for k, v in zip(phases, (tb - ta, tc - tb, td - tc, te - td)):

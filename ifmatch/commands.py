@@ -1,0 +1,140 @@
+"""The ``ifmatch train`` and ``ifmatch match`` commands: the command-line layer over :mod:`ifmatch.train` and
+:mod:`ifmatch.match`.
+
+The method modules never import ``ifmatch.viz`` (``tests/test_layout.py``); what the commands add on top of
+them lives here: the loss figure of a training run (:func:`write_loss_figure`, passed to
+:func:`ifmatch.train.train` as ``on_finish``) and the colour-transfer picture of ``match --render``. Both
+import matplotlib / pyvista only when they draw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from . import train as training
+from .config import LOSS_WEIGHTS, apply_overrides, get_preset, loss_preset
+from .data.io import load_shape, save_map
+from .match import Matcher
+
+
+def write_loss_figure(out_dir: Path) -> None:
+    """``out_dir/loss_curves.png`` from ``out_dir/log.jsonl``: the unweighted terms and the weighted total."""
+    out_dir = Path(out_dir)
+    path = out_dir / "log.jsonl"
+    if not path.exists():
+        return
+    rows = training.read_log(path)
+    if not rows:
+        return
+    # a Figure of its own (Agg canvas), never pyplot: switching the global backend would make every later
+    # figure of a notebook that trains vanish
+    from matplotlib.figure import Figure
+
+    from .viz.plots import BOOKKEEPING, plot_loss_curves
+
+    # switched-off terms are exactly 0 and have no place on a log axis; the total goes on its own panel
+    terms = [k for k in rows[-1] if k not in BOOKKEEPING and k != "total"
+             and any(isinstance(r.get(k), (int, float)) and r.get(k) > 0 for r in rows)]
+    fig = Figure(figsize=(11, 4))
+    ax_terms, ax_total = fig.subplots(1, 2)
+    if terms:
+        plot_loss_curves(rows, ax=ax_terms, terms=terms, title="unweighted terms")
+    plot_loss_curves(rows, ax=ax_total, terms=["total"], title="weighted total (Eq. 8)")
+    fig.savefig(out_dir / "loss_curves.png", dpi=110, bbox_inches="tight")
+
+
+def add_cli(sub) -> None:
+    """Register ``train`` and ``match`` (``ifmatch.cli``)."""
+    _add_train(sub)
+    _add_match(sub)
+
+
+# ----------------------------------------------------------------------------------------------------------
+def _add_train(sub) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train latents and both hypernetworks from a humans folder",
+        description="Train the model (paper Eq. 8). Checkpoints OUT/last.pt atomically; --resume continues. "
+        "Run under torchrun for several processes/GPUs.",
+    )
+    p.add_argument("--preset", default="cpu", help="quick | cpu | paper (default: cpu)")
+    p.add_argument("--data", required=True, type=Path, help="folder written by `ifmatch data humans`")
+    p.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, figures)")
+    p.add_argument("--loss-weights", default=None, choices=sorted(LOSS_WEIGHTS),
+                   help="replace the preset's whole loss section by a named weight set (config.LOSS_WEIGHTS): "
+                   "paper (the presets' default) or upstream (the public code's); --set applies after it")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set loss.sdr=0 (repeatable; strict)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start from step 0 even if OUT/last.pt exists (without it, or --resume, that is an error)")
+    p.add_argument("--limit", type=int, default=None, help="use only the first N training shapes")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--workers", type=int, default=2, help="preprocessing processes")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cli_train)
+
+
+def _cli_train(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    cfg = get_preset(args.preset)
+    if args.loss_weights:
+        cfg = replace(cfg, loss=loss_preset(args.loss_weights))
+    cfg = apply_overrides(cfg, args.overrides)
+    training.check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)  # before minutes of preprocessing
+    data = training.load_training_set(args.data, cfg, limit=args.limit, workers=args.workers,
+                                      progress=not args.no_progress)
+    summary = training.train(cfg, data, args.out, resume=args.resume, overwrite=args.overwrite,
+                             progress=not args.no_progress, device=args.device, on_finish=write_loss_figure)
+    if summary["rank"] == 0:
+        print(json.dumps({k: v for k, v in summary.items() if k != "last"} | {"total": summary["last"].get("total")}))
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------------------
+def _add_match(sub) -> None:
+    p = sub.add_parser(
+        "match",
+        help="dense map between two shapes (meshes or point clouds)",
+        description="Fit both shapes with a trained model and write, for each source vertex/point in file "
+        "order, the 0-based index of the matched target vertex/point (-1 for flagged outliers). Each fit runs "
+        "its step budget (the same input and seed give the same map); --set infer.time_budget_s=S caps it.",
+    )
+    p.add_argument("source", type=Path, help="source mesh or point cloud (.ply .off .obj .stl .xyz .pts .npy)")
+    p.add_argument("target", type=Path, help="target mesh or point cloud")
+    p.add_argument("--out", required=True, type=Path, help="map file to write (one index per line)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="model checkpoint (default: the shipped model)")
+    p.add_argument("--flag-outliers", action="store_true", help="write -1 for source points flagged as outliers")
+    p.add_argument("--render", type=Path, default=None, help="write a colour-transfer picture (PNG)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an inference setting, e.g. --set infer.rotation_search=true")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cli_match)
+
+
+def _cli_match(args: argparse.Namespace) -> int:
+    t_all = time.perf_counter()
+    src = load_shape(args.source)
+    tgt = load_shape(args.target)
+    matcher = Matcher(args.checkpoint, overrides=args.overrides)
+    res, t = matcher.match(src, tgt, seed=args.seed)
+    p2p = res.with_outliers_marked() if args.flag_outliers else res.p2p_src_to_tgt
+    save_map(args.out, p2p)
+    for who in ("source", "target"):
+        st = t[f"stages_{who}"]
+        stages = ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
+        print(f"fit {who}: {stages} (total {t['fit_' + who]:.2f} s, {t['starts_' + who]} starts)")
+    print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
+          + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
+    if args.render:
+        from .viz.render import render_pair_colour_transfer  # pyvista: only when a picture is asked for
+
+        render_pair_colour_transfer(src.vertices, src.faces, tgt.vertices, tgt.faces, p2p, path=args.render)
+        print(f"wrote {args.render}")
+    print(f"total {time.perf_counter() - t_all:.2f} s")
+    return 0
