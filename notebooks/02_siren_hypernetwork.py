@@ -261,15 +261,12 @@ def as_tensors(s):
     return {k: torch.as_tensor(s[k]) for k in ("surface_points", "surface_normals", "volume_points", "volume_sdf")}
 
 
-def sdf_batch(ts, n_surf, n_vol, gen):
-    """One mini-batch of (B, N) points with ground truth: surface samples first, then volume samples."""
-    i_s = torch.randint(0, len(ts["surface_points"]), (n_surf,), generator=gen)
-    i_v = torch.randint(0, len(ts["volume_points"]), (n_vol,), generator=gen)
-    x = torch.cat([ts["surface_points"][i_s], ts["volume_points"][i_v]])
-    gt = torch.cat([torch.zeros(n_surf), ts["volume_sdf"][i_v]])
-    on = torch.cat([torch.ones(n_surf, dtype=torch.bool), torch.zeros(n_vol, dtype=torch.bool)])
-    nrm = torch.cat([ts["surface_normals"][i_s], torch.zeros(n_vol, 3)])
-    return x, gt, on, nrm
+def sdf_batch(ts, n_surf, n_vol, rng):
+    """One mini-batch of points with ground truth, from the builder training and inference use
+    (`losses.sdf_batch`): surface samples first (SDF 0, normals), then volume samples (their SDF)."""
+    b = losses.sdf_batch(rng, ts["surface_points"], n_surf, surface_normals=ts["surface_normals"],
+                         volume_points=ts["volume_points"], volume_sdf=ts["volume_sdf"], n_volume=n_vol)
+    return b["sdf_x"], b["sdf_gt"], b["sdf_on"], b["sdf_normals"]
 
 
 # %% [markdown]
@@ -294,7 +291,7 @@ def sdf_loss(params_or_fn, x, gt, on, nrm):
 
 
 # %%
-gen = torch.Generator().manual_seed(SEED)
+gen = np.random.default_rng(SEED)
 history, t0 = [], time.perf_counter()
 for step in range(S["steps"]):
     x, gt, on, nrm = (a[None] for a in sdf_batch(ts0, S["batch_surface"], S["batch_volume"], gen))
@@ -568,7 +565,7 @@ def cross_errors(m):
 err_before = cross_errors(ad)
 
 # %%
-gen = torch.Generator().manual_seed(SEED)
+gen = np.random.default_rng(SEED)
 ad_hist, t0 = [], time.perf_counter()
 for step in range(S["ad_steps"]):
     batch = [sdf_batch(t, S["batch_surface"] // 2, S["batch_volume"] // 2, gen) for t in ts_both]

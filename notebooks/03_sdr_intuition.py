@@ -175,8 +175,9 @@ assert abs(sigma_by_hand - exact) < abs(delta[0] - exact)                # bette
 # ## 2 · Interpolating a 2-D SDF from scattered samples
 #
 # Now every point of a grid is a query (`sdr.interpolated_sdf` finds the neighbours with a k-d tree,
-# gathers them and calls `rbf_interpolate`). We compare with the simplest alternative, the value of the
-# nearest sample, whose error is of the order of the sample spacing.
+# gathers them and calls `rbf_interpolate`; training's L_SDR and stage 1 of inference call this same
+# function). We compare with the simplest alternative, the value of the nearest sample, whose error is of the
+# order of the sample spacing.
 
 # %%
 g = np.linspace(-1, 1, 121 if QUICK else 241)

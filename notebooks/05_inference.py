@@ -34,7 +34,8 @@
 # After this notebook you can
 # 1. fit a mesh and a point cloud (a virtual depth scan) with `ifmatch.infer.Fitter`, and read the loss
 #    histories of both stages;
-# 2. watch the Chamfer refinement move the deformed template step by step;
+# 2. run the steps of one fit by hand (retrieval, stage 1, stage 2) and watch the Chamfer refinement move the
+#    deformed template;
 # 3. compute maps mesh→mesh and cloud→mesh with `ifmatch.match.Matcher`, show them by colour transfer and
 #    by transferring a texture defined on the template;
 # 4. measure the geodesic error of a map against the Euclidean nearest-neighbour baseline;
@@ -61,7 +62,7 @@
 # 1. A trained model and unseen shapes
 # 2. Fitting an unseen mesh: stage 1 (MAP) and stage 2 (Chamfer)
 # 3. Fitting a virtual depth scan
-# 4. The Chamfer refinement step by step
+# 4. One fit, step by step
 # 5. Colour transfer: mesh→mesh and cloud→mesh
 # 6. Texture transfer through the template
 # 7. Geodesic error versus the Euclidean baseline
@@ -251,43 +252,49 @@ show(np.concatenate([img_true, img_scan, img_fit], axis=1), f"body B, its depth 
      path=OUT / "scan_fit.png")
 
 # %% [markdown]
-# ## 4. The Chamfer refinement step by step
+# ## 4. One fit, step by step
 #
-# To watch stage 2 at work we refit the scan with the stage-2 budget overridden to 0, k, 2k, 4k, 8k steps and
-# early stopping off (`infer.patience=0`). Everything before stage 2 (retrieval, stage 1, the random point
-# draws) is seeded identically, so each fit continues the same trajectory a little further. We use a
-# `Fitter` on the template's own vertices (no denser map points), so the result can be drawn as a mesh with
-# the template's triangles.
+# `Fitter.fit` runs public steps that we can also call one at a time, here on the scan: `prepare`
+# (normalise, seed the random streams), `retrieve_starts` (the closest training latents by Chamfer),
+# `stage1` (MAP, Eq. 9), `stage2` (Chamfer, Eq. 10) and, for any latent, the deformed template in the
+# input's frame (`template_in_input_frame`: what the map is computed from). One start, early stopping off,
+# and a callback that keeps the latent after 0, k, 2k, 4k and 8k refinement steps. The `Fitter` works on the
+# template's own vertices (no denser map points), so each result can be drawn with the template's triangles.
 
 # %%
-model, cfg_ck, _ = T.load_model(CKPT)
+model, _, _ = T.load_model(CKPT)
 K = 10 if QUICK else 50
-snapshots = {}
-for n in (0, K, 2 * K, 4 * K, 8 * K):
-    cfg_n = config.apply_overrides(cfg_ck, [f"infer.stage2_steps={n}", "infer.patience=0"])
-    snapshots[n] = infer.Fitter(model, cfg_n, template).fit(S, seed=SEED)
-chamfer = {n: (f.history["stage2"][-1] if f.history["stage2"] else None) for n, f in snapshots.items()}
-print("Chamfer at the last step of each budget:", {n: None if c is None else round(c, 4) for n, c in chamfer.items()})
+cfg_steps = config.apply_overrides(cfg, [f"infer.stage2_steps={8 * K + 1}", "infer.patience=0", "infer.n_restarts=1"])
+fitter = infer.Fitter(model, cfg_steps, template)
+inp = fitter.prepare(S, seed=SEED)
+start = fitter.retrieve_starts(inp)[0]
+z1, h1 = fitter.stage1(inp, start.latent, start.rotation)
+snapshots = {0: z1}
+z2, h2 = fitter.stage2(inp, z1, start.rotation,
+                       on_step=lambda n, z, c: snapshots.update({n: z}) if n in (K, 2 * K, 4 * K, 8 * K) else None)
+chamfer = {n: h2[n] for n in snapshots}  # h2[n]: the Chamfer of the latent after n updates
+print(f"start: training latent {start.index} (retrieval Chamfer {start.chamfer:.4f}); stage 1: {len(h1)} steps")
+print("Chamfer after n refinement steps:", {n: round(c, 4) for n, c in chamfer.items()})
 
 # %% [markdown]
-# The Chamfer distance after more steps must be lower; and the runs really are prefixes of one another:
-# the first steps of the longest run repeat the shorter runs exactly.
+# The refinement lowers the Chamfer distance, and these steps *are* the fit: `Fitter.fit` with the same
+# config and seed returns the same deformed template.
 
 # %%
-longest = snapshots[8 * K].history["stage2"]
-assert np.allclose(snapshots[K].history["stage2"], longest[:K], rtol=1e-5), "same trajectory"
-assert min(longest) < longest[0], "the refinement lowered the Chamfer distance"
+assert chamfer[8 * K] < chamfer[0], "the refinement lowered the Chamfer distance"
+np.testing.assert_array_equal(fitter.fit(S, seed=SEED).template_deformed,
+                              fitter.template_in_input_frame(inp, z2, start.rotation))
 
 # %% [markdown]
-# The scan (grey points) with the deformed template after each budget, all coloured by the template's own
-# coordinates, so the same colour is the same template point in every panel. The Chamfer distance falls
-# step by step; with the quick model the change is small and the arms never reach the scan's pose: twelve
-# training bodies span too small a latent space (retrieval and stage 1 decide most of the fit).
+# The scan (grey points) with the deformed template after each number of steps, all coloured by the
+# template's own coordinates, so the same colour is the same template point in every panel. With the quick
+# model the change is small and the arms never reach the scan's pose: twelve training bodies span too small
+# a latent space (retrieval and stage 1 decide most of the fit).
 
 # %%
 tcol = render.coordinate_colours(np.asarray(template["vertices"]))
-items = [(f"{n} steps, Chamfer {f.history['stage2'][-1]:.4f}" if n else "0 steps (after stage 1)",
-          f.template_deformed, tfaces, tcol) for n, f in snapshots.items()]
+items = [(f"{n} steps, Chamfer {chamfer[n]:.4f}" if n else "0 steps (after stage 1)",
+          fitter.template_in_input_frame(inp, z, start.rotation), tfaces, tcol) for n, z in snapshots.items()]
 items.insert(0, ("depth scan", scan.points, None, "grey"))
 fig = render.render_gallery(items, OUT / "chamfer_steps.png", ncols=6, camera=(25, 5), window_size=(200, 300), frame=B.vertices)
 plt.show()
