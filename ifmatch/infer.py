@@ -204,6 +204,7 @@ class FitInput:
     rotations : the (3, 3) rotations the starts are tried at.
     rng : the fit's numpy stream (every step draws from it, in order).
     seed : the fit's seed (also seeds torch and the input's samples).
+    t0 : ``time.perf_counter()`` when the fit started.
     deadline : ``time.perf_counter()`` value after which a stage stops (a cap was asked for), else None.
     cuts : one line per stage a cap cut short.
     """
@@ -330,7 +331,8 @@ class Fitter:
         I = self.cfg.infer
         n_best = (1 if I.init == "mean" else I.n_restarts) if n_best is None else n_best
         rng = inp.rng
-        tpl = self.t_surface[rng.choice(len(self.t_surface), min(I.retrieval_points, len(self.t_surface)), replace=False)]
+        n_tpl = min(I.retrieval_points, len(self.t_surface))
+        tpl = self.t_surface[rng.choice(len(self.t_surface), n_tpl, replace=False)]
         sub = inp.points[rng.choice(len(inp.points), min(4 * len(tpl), len(inp.points)), replace=False)]
         cands = self.train_latents
         if I.init == "mean":
@@ -340,7 +342,7 @@ class Fitter:
         best_per_latent: dict[int, tuple[float, int]] = {}
         for i in range(0, len(cands), chunk):
             zc = cands[i:i + chunk]
-            d = self.model.deform(zc, tpl[None].expand(len(zc), -1, -1)).numpy()  # (C, P, 3)
+            d = self.model.deform(zc, tpl[None].expand(len(zc), -1, -1)).cpu().numpy()  # (C, P, 3)
             for r, R in enumerate(inp.rotations):
                 for j in range(len(zc)):
                     # Chamfer(d, sub R^T) = Chamfer(d R, sub): one tree over the input serves every rotation

@@ -419,6 +419,7 @@ def interpolated_sdf(deformed: torch.Tensor, target_points: torch.Tensor | Seque
                 raise InputError(f"knn shape {i} has {sizes[i] if 0 <= i < len(sizes) else 'no'} points but "
                                  f"target row {b} has {len(rows_p[b])}")
         idx = knn.query(deformed, k=k, ids=ids)
-    centres = torch.stack([p.detach()[n] for p, n in zip(rows_p, idx)])  # (B, N, k, 3)
-    values = torch.stack([v.detach()[n] for v, n in zip(rows_s, idx)])  # (B, N, k)
+    # gathered where the samples live (a data set's samples stay on the CPU), used where the query is
+    centres = torch.stack([p.detach()[n.to(p.device)] for p, n in zip(rows_p, idx)]).to(deformed.device)  # (B, N, k, 3)
+    values = torch.stack([v.detach()[n.to(v.device)] for v, n in zip(rows_s, idx)]).to(deformed.device)  # (B, N, k)
     return rbf_interpolate(deformed, centres, values, kind=kind, eps0=eps0, **rbf_kwargs)

@@ -551,7 +551,8 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         dist.barrier()
     if started_dist:
         dist.destroy_process_group()
-    return {"steps": step, "seconds": time.time() - t0, "stopped": stopped, "last": last_terms, "rank": rank, "world": world}
+    return {"steps": step, "seconds": time.time() - t0, "stopped": stopped, "last": last_terms, "rank": rank,
+            "world": world}
 
 
 def _truncate_log(path: Path, step: int) -> None:

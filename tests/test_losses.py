@@ -264,7 +264,8 @@ def test_chamfer_matches_brute_force_values_and_gradients():
         x = a0[1].float().clone().requires_grad_()
         d_ab, d_ba = t(x)
         r_ab, r_ba = brute_chamfer(x.detach().double(), b0[1].float().double())
-        assert d_ab.item() == pytest.approx(r_ab.item(), rel=1e-6) and d_ba.item() == pytest.approx(r_ba.item(), rel=1e-6)
+        assert d_ab.item() == pytest.approx(r_ab.item(), rel=1e-6)
+        assert d_ba.item() == pytest.approx(r_ba.item(), rel=1e-6)
         (d_ab + d_ba).backward()
         assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
     assert t.score(a0[1].numpy()) == pytest.approx((r_ab + r_ba).item(), rel=1e-6)
