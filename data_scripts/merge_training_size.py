@@ -15,10 +15,10 @@ import argparse
 import json
 from pathlib import Path
 
+from ifmatch.studies.training_size import merge_training_size, write_training_size
+
 
 def main(argv=None) -> int:
-    from ifmatch.studies.experiments import merge_training_size, write_training_size
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("results", nargs="+", type=Path, help="training_size.json of each run")
     ap.add_argument("--out", required=True, type=Path, help="folder for training_size.{json,md,csv,png}")

@@ -75,7 +75,7 @@ python data_scripts/merge_tables.py results/bench4_paper_seed0/results.json resu
 python data_scripts/select_on_validation.py --out results/validation_trim_upstream
 
 # 7. ablations (the two existing runs are copied in: same config; the folder names are the config hashes that
-#    ifmatch.studies.experiments.training_groups(None, "cpu", ["train.seed=0", "train.max_minutes=none"]) prints),
+#    ifmatch.studies.ablations.training_groups(None, "cpu", ["train.seed=0", "train.max_minutes=none"]) prints),
 #    training size, sweeps
 mkdir -p results/ablations_cpu/ours-46e69420 results/ablations_cpu/wo_field_reg-dd3369b7
 cp -n runs/cpu_seed0/last.pt results/ablations_cpu/ours-46e69420/

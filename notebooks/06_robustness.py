@@ -30,7 +30,7 @@
 #    (`gt = -1` for clutter and outliers);
 # 2. run `ifmatch.eval.benchmark.evaluate_benchmark` for several methods and read `table.md` and the accuracy
 #    curves (Kim et al. 2011) the way Tables 1–2 are read;
-# 3. run the supplementary's two sweeps (`ifmatch.studies.experiments.noise_sweep`, `clutter_sweep`) and interpret
+# 3. run the supplementary's two sweeps (`ifmatch.studies.sweeps.noise_sweep`, `clutter_sweep`) and interpret
 #    error-versus-corruption curves;
 # 4. tell a quick-mode smoke result from a paper-scale result.
 #
@@ -91,7 +91,7 @@ import ifmatch
 from ifmatch.eval import baselines, benchmark
 from ifmatch import config, errors, match, mode, train
 from ifmatch.data import corrupt, humans
-from ifmatch.studies import experiments
+from ifmatch.studies import sweeps
 from ifmatch.viz import plots
 
 print(ifmatch.mode.banner())
@@ -110,8 +110,8 @@ VARIANTS = (["remeshed", "noisy_cloud", "clutter", "outliers_noise", "missing_pa
             else list(corrupt.VARIANTS))
 SWEEP_BODIES = N_TEST if QUICK else 10
 SWEEP_POINTS = {"n_points": 2000} if QUICK else {}
-NOISE_SIGMAS = experiments.NOISE_SIGMAS
-CLUTTER_FRACTIONS = experiments.CLUTTER_FRACTIONS
+NOISE_SIGMAS = sweeps.NOISE_SIGMAS
+CLUTTER_FRACTIONS = sweeps.CLUTTER_FRACTIONS
 DATA, BENCH, SWEEPS = OUT / "humans", OUT / "bench", OUT / "sweeps"
 SURFACE_ONLY = None
 # Full mode uses the project's folders when the README's recipe made them (data/humans_cpu, its 4-body
@@ -253,27 +253,27 @@ assert any(f is not None for f in flags.values()), "clutter/outlier variants mus
 # %% [markdown]
 # ## 6. Noise sweep (supplementary §5, SHREC'19 setting)
 # The supplementary keeps 20% of the points as strong outliers (Gaussian displacement sigma 0.1) and varies
-# the Gaussian noise on the other 80%. `experiments.noise_sweep` writes one benchmark per level and scores
+# the Gaussian noise on the other 80%. `sweeps.noise_sweep` writes one benchmark per level and scores
 # every method on it. The learned matcher fits every noisy body afresh (new geometry, new fit).
 
-# `experiments.run_sweeps` (the command `ifmatch experiments sweeps`) runs both sweeps for a checkpoint, Euclidean
+# `sweeps.run_sweeps` (the command `ifmatch experiments sweeps`) runs both sweeps for a checkpoint, Euclidean
 # NN and, when given, the surface-only model, with fits cached on disk: run here, it also computes the
 # clutter sweep of section 7.
 
 # %%
 t0 = time.perf_counter()
-sweeps = experiments.run_sweeps(DATA, SWEEPS, CKPT, surface_only_checkpoint=SURFACE_ONLY, n_bodies=SWEEP_BODIES,
-                                sigmas=NOISE_SIGMAS, fractions=CLUTTER_FRACTIONS, seed=SEED, fixed=SWEEP_POINTS,
-                                progress=False)
+sweep = sweeps.run_sweeps(DATA, SWEEPS, CKPT, surface_only_checkpoint=SURFACE_ONLY, n_bodies=SWEEP_BODIES,
+                           sigmas=NOISE_SIGMAS, fractions=CLUTTER_FRACTIONS, seed=SEED, fixed=SWEEP_POINTS,
+                           progress=False)
 print(f"both sweeps: {time.perf_counter() - t0:.0f} s")
-noise, clut = sweeps["noise"], sweeps["clutter"]
+noise, clut = sweep["noise"], sweep["clutter"]
 for r in (noise, clut):  # the stand-in keeps its label
     r["errors"] = {(MODEL_LABEL if m == "ifmatch" else m): ys for m, ys in r["errors"].items()}
 for m, ys in noise["errors"].items():
     print(f"{m:26s}", "  ".join(f"{s:g}: {y:5.2f}" for s, y in zip(noise["levels"], ys)))
 
 # %%
-fig, ax = experiments.plot_noise_sweep(noise)
+fig, ax = sweeps.plot_noise_sweep(noise)
 plt.show()
 
 # %% [markdown]
@@ -297,7 +297,7 @@ print("error increase from the lowest to the highest noise level:", {m: round(s,
 # %%
 for m, ys in clut["errors"].items():
     print(f"{m:26s}", "  ".join(f"{s:g}: {y:5.2f}" for s, y in zip(clut["levels"], ys)))
-fig, ax = experiments.plot_clutter_sweep(clut)
+fig, ax = sweeps.plot_clutter_sweep(clut)
 plt.show()
 
 # %%
@@ -310,7 +310,7 @@ print(f"notebook total: {time.perf_counter() - T_START:.0f} s ({'quick' if QUICK
 # * A benchmark is a folder of corrupted copies of held-out bodies with per-point ground truth;
 #   `evaluate_benchmark` turns it into the paper's table (mean normalised geodesic error x 100 per variant and
 #   method), accuracy curves and an outlier-flag score.
-# * The supplementary's two sweeps are `experiments.noise_sweep` and `experiments.clutter_sweep`: one
+# * The supplementary's two sweeps are `sweeps.noise_sweep` and `sweeps.clutter_sweep`: one
 #   benchmark per level, the same methods on each.
 # * In quick mode the model is a 60-step stand-in; its numbers only show that every step runs. Whether
 #   ifmatch beats Euclidean NN, and how fast each degrades, is printed above from this run's numbers; run full

@@ -36,11 +36,11 @@
 #
 # ## Learning goals
 # After this notebook you can
-# 1. express an ablation as config overrides for training and for inference (`ifmatch.studies.experiments.ABLATIONS`)
+# 1. express an ablation as config overrides for training and for inference (`ifmatch.studies.ablations.ABLATIONS`)
 #    and see which ablations share a training;
-# 2. run the study with `experiments.run_ablations` (resumable; one training per distinct config) and read
+# 2. run the study with `ablations.run_ablations` (resumable; one training per distinct config) and read
 #    `ablations.md` with the paper's numbers beside ours;
-# 3. check the paper's orderings on this run's numbers (`experiments.check_orderings`), instead of trusting
+# 3. check the paper's orderings on this run's numbers (`ablations.check_orderings`), instead of trusting
 #    them;
 # 4. look at the template reconstructed by each ablation (the supplementary's ablation figure).
 #
@@ -99,7 +99,7 @@ from IPython.display import Markdown, display
 import ifmatch
 from ifmatch import config, mode
 from ifmatch.data import corrupt, humans, io
-from ifmatch.studies import experiments
+from ifmatch.studies import ablations
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -117,13 +117,13 @@ OUT = Path("../out/notebooks/07_ablations")
 if QUICK:
     shutil.rmtree(OUT, ignore_errors=True)
 OUT.mkdir(parents=True, exist_ok=True)
-NAMES = list(experiments.PAPER_ABLATIONS) if QUICK else list(experiments.ABLATIONS)
+NAMES = list(ablations.PAPER_ABLATIONS) if QUICK else list(ablations.ABLATIONS)
 if os.environ.get("IFMATCH_ABLATIONS"):  # a subset, e.g. the rows whose trainings have finished
     NAMES = os.environ["IFMATCH_ABLATIONS"].split(",")
 N_TRAIN, N_TEST = (8, 3) if QUICK else (CFG.data.n_train, CFG.data.n_test)
 # no wall-time cap: every row of the table sees the same number of steps, however loaded the machine is
 TRAIN_BUDGET = ["train.max_steps=40", "train.max_minutes=none"] if QUICK else ["train.max_minutes=none"]
-VARIANTS = list(experiments.DEFAULT_VARIANTS)
+VARIANTS = list(ablations.DEFAULT_VARIANTS)
 # Full mode uses the project's folders when `data_scripts/ablations_cpu.sh` made them (same data, benchmark and
 # study folder, so its finished trainings and cached fits are reused); otherwise it makes its own below.
 DATA, BENCH, STUDY = OUT / "humans", OUT / "bench", OUT / "study"
@@ -139,7 +139,7 @@ print(f"preset {PRESET}, {len(NAMES)} ablations, variants {VARIANTS}, data {DATA
 
 # %%
 for n in NAMES:
-    a = experiments.ABLATIONS[n]
+    a = ablations.ABLATIONS[n]
     tr = ", ".join(a.train_overrides) if len(a.train_overrides) < 4 else f"{len(a.train_overrides)} loss fields"
     print(f"{a.label:22s} train: {tr or '-':45s} test: {', '.join(a.infer_overrides) or '-'}")
 
@@ -149,7 +149,7 @@ for n in NAMES:
 # so a different budget or preset never reuses a wrong checkpoint.
 
 # %%
-groups = experiments.training_groups(NAMES, PRESET, [f"train.seed={SEED}", *TRAIN_BUDGET])
+groups = ablations.training_groups(NAMES, PRESET, [f"train.seed={SEED}", *TRAIN_BUDGET])
 for key, members in groups.items():
     print(f"{key:28s} <- {', '.join(members)}")
 
@@ -178,7 +178,7 @@ print(f"{len(entries)} benchmark shapes; test bodies {test_names}")
 
 # %%
 t0 = time.perf_counter()
-table = experiments.run_ablations(DATA, BENCH, STUDY, preset=PRESET, names=NAMES,
+table = ablations.run_ablations(DATA, BENCH, STUDY, preset=PRESET, names=NAMES,
                                   seed=SEED, extra_train_overrides=TRAIN_BUDGET, progress=False, variants=VARIANTS)
 print(f"study: {time.perf_counter() - t0:.0f} s")
 get_ipython().run_line_magic("matplotlib", "inline")  # train.train switched matplotlib to Agg: back inline
@@ -197,7 +197,7 @@ assert len({r["train_key"] for r in table}) == len(groups)  # each distinct trai
 
 # %%
 by = {r["name"]: r for r in table}
-paper_rows = [n for n in NAMES if experiments.ABLATIONS[n].kind == "paper" and n != "ours"]
+paper_rows = [n for n in NAMES if ablations.ABLATIONS[n].kind == "paper" and n != "ours"]
 x = np.arange(len(paper_rows))
 series = {f"this run ({v})": [by[n][f"err_{v}"] / by["ours"][f"err_{v}"] for n in paper_rows] for v in VARIANTS}
 series["paper SHREC'19"] = [by[n]["paper_shrec19"] / by["ours"]["paper_shrec19"] for n in paper_rows]
@@ -207,7 +207,7 @@ w = 0.8 / len(series)
 for i, (lab, ys) in enumerate(series.items()):
     ax.bar(x + (i - (len(series) - 1) / 2) * w, ys, w, label=lab)
 ax.axhline(1.0, color="k", lw=0.8)
-ax.set_xticks(x, [experiments.ABLATIONS[n].label for n in paper_rows], rotation=20)
+ax.set_xticks(x, [ablations.ABLATIONS[n].label for n in paper_rows], rotation=20)
 ax.set_yscale("log")
 ax.set_ylabel("error / error of ours")
 ax.legend(fontsize=8)
@@ -227,7 +227,7 @@ plt.show()
 
 # %%
 cols = [f"err_{v}" for v in VARIANTS] + ["err_mean"]
-checks = {col: {c["id"]: c for c in experiments.check_orderings(table, key=col)} for col in cols}
+checks = {col: {c["id"]: c for c in ablations.check_orderings(table, key=col)} for col in cols}
 
 
 def cell(x):
@@ -249,7 +249,7 @@ display(Markdown("\n".join(lines)))
 n_hold = sum(c["holds"] for c in checks["err_mean"].values() if c["kind"] == "claim")
 n_all = sum(c["kind"] == "claim" for c in checks["err_mean"].values())
 print(f"{n_hold}/{n_all} of the paper's ordering statements hold on the mean error of this run")
-assert n_all >= 5 or set(NAMES) < set(experiments.PAPER_ABLATIONS)  # every statement checked when all ran
+assert n_all >= 5 or set(NAMES) < set(ablations.PAPER_ABLATIONS)  # every statement checked when all ran
 
 # %% [markdown]
 # ## 7. The reconstructed template per ablation
@@ -260,7 +260,7 @@ assert n_all >= 5 or set(NAMES) < set(experiments.PAPER_ABLATIONS)  # every stat
 
 # %%
 shape = io.load_mesh(DATA / "meshes" / f"{test_names[0]}.ply")
-fig, deformed = experiments.render_template_per_ablation(
+fig, deformed = ablations.render_template_per_ablation(
     STUDY, shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
     path=OUT / "template_per_ablation.png", ncols=4, window_size=(220, 330) if QUICK else (300, 450))
 plt.show()
@@ -277,7 +277,7 @@ scale = float(np.linalg.norm(shape.vertices - shape.vertices.mean(0), axis=1).ma
 tree = cKDTree(shape.vertices)
 fit_err = {n: float(tree.query(d)[0].mean() / scale) for n, d in deformed.items()}
 for n, e in sorted(fit_err.items(), key=lambda t: t[1]):
-    print(f"{experiments.ABLATIONS[n].label:22s} template -> shape distance {100 * e:5.2f} % of the radius")
+    print(f"{ablations.ABLATIONS[n].label:22s} template -> shape distance {100 * e:5.2f} % of the radius")
 assert set(fit_err) == set(NAMES) and all(np.isfinite(list(fit_err.values())))
 print(f"notebook total: {time.perf_counter() - T_START:.0f} s ({'quick' if QUICK else 'full'} mode)")
 
@@ -292,10 +292,10 @@ print(f"notebook total: {time.perf_counter() - T_START:.0f} s ({'quick' if QUICK
 # * The template per ablation shows what each term does to the deformation field.
 #
 # ## Exercises
-# 1. Add the fidelity rows in quick mode (`NAMES = list(experiments.ABLATIONS)`): which public-code choice
+# 1. Add the fidelity rows in quick mode (`NAMES = list(ablations.ABLATIONS)`): which public-code choice
 #    changes the error most?
 # 2. Raise the budget to `train.max_steps=300`: do more of the paper's orderings hold?
-# 3. Run `experiments.training_size_sweep` with sizes (4, 8) on this data (supplementary §5) and compare the
+# 3. Run `ifmatch.studies.training_size.training_size_sweep` with sizes (4, 8) on this data (supplementary §5) and compare the
 #    full model with the surface-only baseline.
 #
 # **Previous:** `06_robustness` (benchmark table, noise and clutter sweeps).
