@@ -1,58 +1,81 @@
-"""Smoke tests of ``python -m ifmatch.bench {preprocess,train,infer} --tiny``: the last line is the JSON record;
-and the training-step FLOP model against torch.profiler's own matmul FLOP count."""
+"""Tests of ``python -m ifmatch.bench``: the registry and parser, one-line errors for bad values, and the train
+bench (``--tiny``: the last line is the JSON record; the training-step FLOP model against torch.profiler's own
+matmul FLOP count)."""
 
-import json
-import os
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
+from torch.profiler import ProfilerActivity, profile
 
-from ifmatch.studies.bench import BENCHMARKS, build_parser, fake_training_set, machine_info, train_step_flops
-
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "IFMATCH_MODE": "quick"}
-
-
-def _run_bench(*argv, timeout=300):
-    r = subprocess.run([sys.executable, "-m", "ifmatch.bench", *argv], capture_output=True, text=True, env=ENV,
-                       timeout=timeout)
-    assert r.returncode == 0, r.stderr[-2000:]
-    rec = json.loads(r.stdout.strip().splitlines()[-1])
-    assert rec["machine"]["os_cpu_count"] == os.cpu_count() and "torch_threads" in rec
-    return rec
+from _studies import BENCH_ENV, HANG_GUARD_S, run_bench
+from ifmatch.config import get_preset
+from ifmatch.losses import total_loss
+from ifmatch.model import IFMatchModel
+from ifmatch.studies.bench import BENCHMARKS, build_parser, fake_training_set, main, train_step_flops
+from ifmatch.train import StepLoss, loss_weights, make_batch
 
 
 def test_parser_and_registry():
     assert {"preprocess", "train", "infer"} <= set(BENCHMARKS)
     args = build_parser().parse_args(["preprocess", "--tiny", "--repeats", "1"])
-    assert args.benchmark == "preprocess" and args.tiny and args.repeats == 1
-    args = build_parser().parse_args(["train", "--preset", "paper", "--steps", "1", "--device", "cuda"])
-    assert args.preset == "paper" and args.steps == 1 and args.device == "cuda"
-    args = build_parser().parse_args(["infer", "--geodesic-sources", "10"])
+    assert args.benchmark == "preprocess" and args.tiny and args.repeats == 1 and args.compare is None
+    args = build_parser().parse_args(["train", "--preset", "paper", "--steps", "1", "--device", "cpu"])
+    assert args.preset == "paper" and args.steps == 1 and args.device == "cpu"
+    args = build_parser().parse_args(["infer", "--geodesic-sources", "10", "--compare", "HEAD~1"])
     assert args.preset == "cpu" and args.geodesic_sources == 10 and args.checkpoint is None
-    m = machine_info()
-    assert m["os_cpu_count"] == os.cpu_count() and m["logical_cpus"] >= 1
+    assert args.compare == "HEAD~1" and args.compare_repeats == 2
 
 
-def test_preprocess_tiny_last_line_is_json():
-    rec = _run_bench("preprocess", "--tiny")
-    assert rec["benchmark"] == "preprocess" and rec["tiny"] is True
-    assert rec["seconds_per_shape"] > 0 and rec["bodies_per_second"] > 0 and rec["bodies_note"]
-    assert rec["mesh_vertices"] == 13348 and rec["sdf_method"] == "exact"
-    assert 0 < rec["inside_fraction"] < 1
+BAD = [
+    (["train", "--preset", "nosuch"], "unknown preset 'nosuch'"),
+    (["infer", "--preset", "nosuch"], "unknown preset 'nosuch'"),
+    (["--preset", "nosuch"], "invalid choice"),
+    (["nosuch"], "invalid choice"),
+    (["train", "--steps", "0"], "--steps: '0' is not a positive integer"),
+    (["train", "--warmup", "-1"], "--warmup: '-1' is not an integer >= 0"),
+    (["train", "--batch-size", "x"], "--batch-size: 'x' is not a positive integer"),
+    (["train", "--threads", "-2"], "--threads"),
+    (["train", "--device", "foo"], "unknown device 'foo'"),
+    (["infer", "--geodesic-sources", "0"], "--geodesic-sources"),
+    (["preprocess", "--repeats", "0"], "--repeats"),
+    (["preprocess", "--bodies", "-3"], "--bodies"),
+    (["train", "--compare", "HEAD", "--compare-repeats", "0"], "--compare-repeats"),
+]
+
+
+@pytest.mark.parametrize("argv, message", BAD, ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_bad_values_are_one_line_errors(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1 and message in err, err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train", "--set", "garbage"], "section.key=value"),
+    (["train", "--set", "loss.nosuch=1"], "unknown config key 'loss.nosuch'"),
+    (["infer", "--checkpoint", "/nonexistent/model.pt"], "not found"),
+    (["train", "--compare", "/nonexistent/and-no-git-ref"], "neither a folder nor a commit"),
+])
+def test_bad_values_found_while_running_are_one_line_errors(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and message in err and err.startswith("python -m ifmatch.bench: error:")
+
+
+def test_python_dash_m_bench_bad_preset_is_one_line():
+    """As the user types it: no traceback."""
+    r = subprocess.run([sys.executable, "-m", "ifmatch.bench", "train", "--preset", "nosuch"], capture_output=True,
+                       text=True, env=BENCH_ENV, timeout=HANG_GUARD_S)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
 
 
 def test_train_flop_model_matches_profiler():
     """train_step_flops counts what torch.profiler counts for the matmuls of one real step (quick preset)."""
-    from torch.profiler import ProfilerActivity, profile
-
-    from ifmatch.config import get_preset
-    from ifmatch.losses import total_loss
-    from ifmatch.model import IFMatchModel
-    from ifmatch.train import StepLoss, loss_weights, make_batch
-
     cfg = get_preset("quick")
     B = cfg.train.batch_size
     data = fake_training_set(cfg, B)
@@ -72,14 +95,15 @@ def test_train_flop_model_matches_profiler():
     # the profiler also counts the small elementwise multiplies and the RBF solve's bmm; the model does not
     assert 0.97 * counted <= fl["total"] <= counted
     # without the Jacobian terms the volume set is a plain forward + backward
-    from dataclasses import replace
-
     no_jac = replace(cfg, loss=replace(cfg.loss, smooth=0.0, vol=0.0))
     assert train_step_flops(no_jac)["defieldnet_volume"] == fl["defieldnet_volume"] // 4
+    # without SDFNet (the w/o SDFNet ablation) neither SDFNet nor Hyper-S is counted
+    no_sdf = replace(cfg, model=replace(cfg.model, use_sdfnet=False))
+    assert train_step_flops(no_sdf)["sdfnet"] == train_step_flops(no_sdf)["hyper_s"] == 0
 
 
 def test_train_tiny_last_line_is_json():
-    rec = _run_bench("train", "--tiny", "--preset", "quick", "--steps", "2", "--warmup", "1")
+    rec = run_bench("train", "--tiny", "--preset", "quick", "--steps", "2", "--warmup", "1")
     assert rec["benchmark"] == "train" and rec["preset"] == "quick" and rec["tiny"] is True
     for k in ("seconds_per_step", "points_per_second", "gflops", "flop_ratio", "peak_rss_gb", "batch_size",
               "bmm_reference_gflops", "cpu_seconds_per_step"):
@@ -89,16 +113,3 @@ def test_train_tiny_last_line_is_json():
         + rec["flops_breakdown"]["defieldnet_volume"] + rec["flops_breakdown"]["hyper_s"] \
         + rec["flops_breakdown"]["hyper_d"]
     assert rec["loadavg"] is None or len(rec["loadavg"]) == 3
-
-
-@pytest.mark.slow
-def test_infer_tiny_last_line_is_json():
-    rec = _run_bench("infer", "--tiny", "--geodesic-sources", "50", "--set", "infer.stage1_steps=5",
-                     "--set", "infer.stage2_steps=5")
-    assert rec["benchmark"] == "infer" and rec["tiny"] is True and rec["model"].startswith("freshly initialised")
-    for k in ("stage1_seconds", "stage2_seconds", "map_seconds", "seconds_per_shape", "geodesic_seconds_per_pair",
-              "geodesic_setup_seconds", "peak_rss_gb"):
-        assert rec[k] > 0, k
-    assert rec["stage1_steps_run"] <= 5 and rec["stage2_steps_run"] <= 5
-    assert rec["geodesic_rows_solved"] == 50 and rec["geodesic_setup_extrapolated"] is True
-    assert rec["geodesic_pair_points"] == rec["body_vertices"] == 1229

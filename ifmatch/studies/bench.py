@@ -1,12 +1,15 @@
-"""Benchmarks: ``python -m ifmatch.bench {preprocess,...} [--tiny]``.
+"""Benchmarks: ``python -m ifmatch.bench {preprocess,train,infer} [--tiny] [--compare REF]``.
 
 Each benchmark prints what it does, then, as its **last line**, one JSON object with its numbers and a
 ``machine`` record (CPU model, cores, ``os.cpu_count()``) and ``torch_threads``, so results from different
 machines can be told apart. ``--tiny`` runs the same code paths at toy sizes (a smoke test, numbers
-meaningless).
+meaningless). ``--compare REF`` (a git ref or a folder holding an ifmatch checkout) runs this code's bench and
+REF's side by side, interleaved, and prints both figures and their ratio instead
+(:mod:`ifmatch.studies.bench_compare`).
 
-Add a benchmark by adding a :class:`Benchmark` to :data:`BENCHMARKS` (``train`` and ``infer`` are meant to
-live here too).
+The benches live in :mod:`~ifmatch.studies.bench_preprocess`, :mod:`~ifmatch.studies.bench_infer` and, for the
+training step (its FLOP model, the ``torch.bmm`` reference and a synthetic training set), here. Add one by
+adding a :class:`Benchmark` to :data:`BENCHMARKS`.
 """
 
 from __future__ import annotations
@@ -14,23 +17,30 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
-import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-__all__ = ["Benchmark", "BENCHMARKS", "machine_info", "bench_preprocess", "main"]
+from ..cli import ArgumentParser, device, nonnegative_int, positive_int, preset_name, run
+from ..paths import setup_anny_cache
+from .bench_compare import add_compare_arguments, compare
+from .bench_infer import add_infer_arguments, bench_infer
+from .bench_preprocess import add_preprocess_arguments, bench_preprocess
+# the train bench's step below calls these under their former private names (its loop is left as it is until
+# it calls the training's own step)
+from .machine import loadavg as _loadavg
+from .machine import machine_info, torch_threads
+from .machine import peak_rss_gb as _peak_rss_gb
+from .machine import sync as _sync
 
-PREPROCESS_TARGET_S = 3.0  # seconds per full-size shape on 2 cores
+__all__ = ["Benchmark", "BENCHMARKS", "machine_info", "bench_preprocess", "bench_train", "bench_infer",
+           "train_step_flops", "fake_training_set", "build_parser", "main"]
+
 TRAIN_TARGET_FLOP_RATIO = 0.35  # achieved step rate / plain torch.bmm rate
 TRAIN_TARGET_RSS_GB = 6.0
-INFER_TARGET_S = 20.0  # seconds per 13k-vertex shape on 2 cores
-GEODESIC_TARGET_S = 2.0  # seconds per evaluated pair once the target's distances exist
 
 
 @dataclass(frozen=True)
@@ -40,146 +50,6 @@ class Benchmark:
     help: str
     run: Callable[[argparse.Namespace], dict]
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
-
-
-def machine_info() -> dict[str, Any]:
-    """CPU model, physical cores and logical CPUs (``/proc/cpuinfo``), ``os.cpu_count()``, usable CPUs."""
-    model, physical, logical = None, set(), 0
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        text = ""
-    for block in text.strip().split("\n\n"):
-        fields = {}
-        for line in block.splitlines():
-            if ":" in line:
-                k, v = line.split(":", 1)
-                fields[k.strip()] = v.strip()
-        if "processor" in fields:
-            logical += 1
-            model = model or fields.get("model name")
-            physical.add((fields.get("physical id"), fields.get("core id")))
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        usable = os.cpu_count()
-    return {
-        "cpu_model": model or platform.processor() or None,
-        "physical_cores": len(physical) or None,
-        "logical_cpus": logical or None,
-        "os_cpu_count": os.cpu_count(),
-        "usable_cpus": usable,
-        "python": platform.python_version(),
-    }
-
-
-def _torch_threads() -> int | None:
-    try:
-        import torch
-    except ImportError:
-        return None
-    return int(torch.get_num_threads())
-
-
-def _bench_preprocess_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--repeats", type=int, default=None, help="timed preprocessing runs (default 3; tiny 1)")
-    p.add_argument("--bodies", type=int, default=None, help="bodies for the humans rate (default 64; tiny 2)")
-
-
-def bench_preprocess(args: argparse.Namespace) -> dict[str, Any]:
-    """Full-size preprocessing of one 13k-vertex anny body, and the ``ifmatch data humans`` rate.
-
-    The body is the ``template.ply`` that :func:`ifmatch.data.humans.make_humans` writes (mean adult, rest
-    pose, canonical frame, 13,348 vertices), preprocessed with 20,000 surface and 400,000 volume samples
-    and the exact SDF. ``seconds_per_shape`` is the median of ``--repeats`` runs of
-    :func:`ifmatch.data.sampling.preprocess_mesh` (mesh already in memory), ``cpu_seconds_per_shape`` the
-    CPU time of the same runs (all threads), ``sdf_seconds`` the median wall time of the signed-distance
-    query alone on the same points.
-    """
-    import numpy as np
-
-    from ifmatch.data.io import load_mesh
-    from ifmatch.data.sampling import FULL_SIZES, preprocess_mesh
-    from ifmatch.data.sdf import signed_distance
-
-    tiny = bool(args.tiny)
-    repeats = args.repeats if args.repeats is not None else (1 if tiny else 3)
-    n_bodies = args.bodies if args.bodies is not None else (2 if tiny else 64)
-    n_surface, n_volume = (500, 5000) if tiny else FULL_SIZES
-    record: dict[str, Any] = {"benchmark": "preprocess", "tiny": tiny}
-
-    with tempfile.TemporaryDirectory(prefix="ifmatch-bench-") as tmp:
-        from ifmatch.data.humans import make_humans
-
-        print(f"generating {n_bodies} anny bodies with ifmatch.data.humans.make_humans ...", flush=True)
-        t0 = time.perf_counter()
-        info = make_humans(tmp, n_train=n_bodies, n_test=0, seed=0, progress=False)
-        wall = time.perf_counter() - t0
-        record["bodies"] = n_bodies
-        record["bodies_per_second"] = float(info.get("bodies_per_second", n_bodies / wall))
-        record["bodies_note"] = (
-            "ifmatch.data.humans.make_humans end to end (model load, shape+pose sampling, posing, "
-            "self-intersection test, writing .ply files), as `ifmatch data humans` does; "
-            f"{wall:.2f} s wall for {n_bodies} bodies"
-        )
-        mesh = load_mesh(Path(tmp) / "template.ply")
-    v, f = mesh.vertices, mesh.faces
-    record["mesh_vertices"], record["mesh_faces"] = int(len(v)), int(len(f))
-    record["n_surface"], record["n_volume"] = n_surface, n_volume
-
-    times, cpu_times, sdf_times = [], [], []
-    for i in range(max(1, repeats)):
-        t0, c0 = time.perf_counter(), time.process_time()
-        d = preprocess_mesh(v, f, n_surface=n_surface, n_volume=n_volume, seed=i, sdf_method="exact")
-        times.append(time.perf_counter() - t0)
-        cpu_times.append(time.process_time() - c0)
-        t0 = time.perf_counter()
-        signed_distance(d["volume_points"], d["vertices"], d["faces"], method="exact", orient=False)
-        sdf_times.append(time.perf_counter() - t0)
-        print(f"preprocess run {i}: {times[-1]:.2f} s wall, {cpu_times[-1]:.2f} s CPU "
-              f"(sdf alone {sdf_times[-1]:.2f} s wall)", flush=True)
-    record["sdf_method"] = str(d["sdf_method"])
-    record["inside_fraction"] = float(np.mean(d["volume_sdf"] < 0))
-    record["seconds_per_shape"] = float(statistics.median(times))
-    record["seconds_per_shape_runs"] = [round(t, 3) for t in times]
-    # CPU seconds summed over this process's threads: the work, unlike the wall time, hardly depends on
-    # what else runs on the machine.
-    record["cpu_seconds_per_shape"] = float(statistics.median(cpu_times))
-    record["sdf_seconds"] = float(statistics.median(sdf_times))
-    record["target_seconds_per_shape"] = PREPROCESS_TARGET_S
-    record["meets_target"] = bool(record["seconds_per_shape"] <= PREPROCESS_TARGET_S) if not tiny else None
-    try:
-        record["load_average_1min"] = float(os.getloadavg()[0])  # other jobs on the machine skew timings
-    except OSError:
-        pass
-    return record
-
-
-# ----------------------------------------------------------------------------------------------------------
-# common helpers
-# ----------------------------------------------------------------------------------------------------------
-def _loadavg() -> list[float] | None:
-    try:
-        return [round(float(v), 2) for v in os.getloadavg()]
-    except OSError:
-        return None
-
-
-def _peak_rss_gb() -> float:
-    """Peak resident set size of this process (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, KiB on Linux)."""
-    import resource
-
-    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    if sys.platform == "darwin":  # bytes there
-        kb /= 1024
-    return float(kb) / 1024 ** 2
-
-
-def _sync(device: str) -> None:
-    if str(device).startswith("cuda"):
-        import torch
-
-        torch.cuda.synchronize()
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -241,7 +111,7 @@ def train_step_flops(cfg, batch_size: int | None = None) -> dict[str, Any]:
                    + hyper_head_flops(m.latent_dim, m.hyper_hidden, m.hyper_layers, o) for o, i in shapes)
 
     out: dict[str, Any] = {"sdfnet_forward_per_point": f_sdf, "defieldnet_forward_per_point": f_def}
-    use_sdf = getattr(m, "use_sdfnet", True) and any(
+    use_sdf = m.use_sdfnet and any(
         w[k] != 0 for k in ("sdf_value", "sdf_offsurface", "sdf_normal", "sdf_eikonal"))
     n_sdf = d.n_sdf_surface + d.n_sdf_volume
     out["sdfnet"] = B * n_sdf * f_sdf * PASS_MULTIPLIER["gradient"] if use_sdf else 0
@@ -344,12 +214,12 @@ def fake_training_set(cfg, n_shapes: int, *, n_template_vertices: int = 1229, se
 
 
 def _bench_train_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="cpu", help="config preset: quick | cpu | paper (default cpu)")
-    p.add_argument("--steps", type=int, default=None, help="timed steps (default 6; tiny 2)")
-    p.add_argument("--warmup", type=int, default=None, help="untimed warm-up steps (default 2; tiny 1)")
-    p.add_argument("--batch-size", type=int, default=None, help="override the preset's batch size")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--preset", default="cpu", type=preset_name, help="config preset: quick | cpu | paper (default cpu)")
+    p.add_argument("--steps", type=positive_int, default=None, help="timed steps (default 6; tiny 2)")
+    p.add_argument("--warmup", type=nonnegative_int, default=None, help="untimed warm-up steps (default 2; tiny 1)")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="override the preset's batch size")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: the preset's)")
+    p.add_argument("--device", default="cpu", type=device, help="cpu or cuda")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override, e.g. --set loss.vol=0 (repeatable)")
 
@@ -464,186 +334,11 @@ def bench_train(args: argparse.Namespace) -> dict[str, Any]:
     return rec
 
 
-# ----------------------------------------------------------------------------------------------------------
-# infer: fitting one full-size body, the map, and the geodesic evaluation of a pair
-# ----------------------------------------------------------------------------------------------------------
-def _bench_infer_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="cpu", help="preset of a fresh model and of the infer settings (default cpu)")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="trained checkpoint (default: ifmatch/assets/model_cpu.pt if present, else a fresh model)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
-    p.add_argument("--geodesic-sources", type=int, default=None,
-                   help="solve only this many distance rows and extrapolate the one-off setup time "
-                        "(default: every row the 13k-vertex map needs, i.e. the real cost)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="inference override, e.g. --set infer.stage2_steps=100 (repeatable)")
-
-
-def _fresh_fitter(cfg, work: Path):
-    """A :class:`ifmatch.infer.Fitter` around a freshly initialised model of ``cfg`` (untrained: the fit's
-    cost per step is that of a trained model; only where early stopping ends may differ) and the template of
-    ``cfg.data.topology`` (mean body from :func:`ifmatch.data.humans.make_humans`, preprocessed with the preset's
-    sizes), with the preset's dense template for the map."""
-    import torch
-
-    from ifmatch.data.humans import make_humans
-    from ifmatch.infer import Fitter
-    from ifmatch.data.io import load_mesh
-    from ifmatch.match import dense_template_points
-    from ifmatch.model import IFMatchModel
-    from ifmatch.data.sampling import preprocess_mesh
-
-    make_humans(work / "tpl", n_train=1, n_test=0, seed=0, topology=cfg.data.topology, progress=False)
-    t = load_mesh(work / "tpl" / "template.ply")
-    template = preprocess_mesh(t.vertices, t.faces, n_surface=cfg.data.n_surface_pre,
-                               n_volume=cfg.data.n_volume_pre, seed=0)
-    torch.manual_seed(0)
-    model = IFMatchModel(cfg.model, cfg.data.n_train)
-    dense = dense_template_points(template["vertices"], template["faces"], cfg.infer.dense_template_subdiv)
-    return Fitter(model, cfg, template, dense_template=dense)
-
-
-def bench_infer(args: argparse.Namespace) -> dict[str, Any]:
-    """Fit one 13k-vertex anny body, map it, and evaluate a 13k-vertex map by geodesic error.
-
-    - body: one ``anny-noeyes-notongue`` body from :func:`ifmatch.data.humans.make_humans` (``--tiny``: the coarse
-      ``notoes_collapse10pc`` topology and the quick preset);
-    - model: ``--checkpoint``, else ``ifmatch/assets/model_cpu.pt`` if it exists (through
-      :class:`ifmatch.match.Matcher`), else a fresh model of the preset (``model`` says which);
-    - ``stage1_seconds`` / ``stage2_seconds``: :meth:`ifmatch.infer.Fitter.fit`'s own timings (stage 1
-      includes sampling the input mesh and its exact SDF), ``seconds_per_shape`` the wall time of the whole
-      fit (retrieval init included); ``map_seconds``: :func:`ifmatch.match.map_through_templates` for a
-      13k x 13k pair (the body's fit on both sides: same sizes as two different bodies);
-    - ``geodesic_setup_seconds``: the one-off distance rows of the target that a map of all its vertices
-      needs (one heat solve per ground-truth vertex); ``geodesic_seconds_per_pair``: then
-      :func:`ifmatch.eval.metrics.geodesic_error` of another 13k-vertex map on that target.
-    """
-    import numpy as np
-    import torch
-
-    from ifmatch.config import apply_overrides, get_preset
-    from ifmatch.eval.geodesics import GeodesicDistances
-    from ifmatch.data.humans import make_humans
-    from ifmatch.data.io import load_mesh
-    from ifmatch.match import map_through_templates
-    from ifmatch.eval.metrics import geodesic_error
-
-    tiny = bool(args.tiny)
-    preset = "quick" if tiny and args.preset == "cpu" else args.preset
-    load_before = _loadavg()
-    rec: dict[str, Any] = {"benchmark": "infer", "tiny": tiny}
-    with tempfile.TemporaryDirectory(prefix="ifmatch-bench-") as tmp:
-        work = Path(tmp)
-        ckpt = args.checkpoint
-        if ckpt is None and not tiny:
-            from ifmatch.paths import ASSETS_DIR
-
-            if (ASSETS_DIR / "model_cpu.pt").exists():
-                ckpt = ASSETS_DIR / "model_cpu.pt"
-        t0 = time.perf_counter()
-        if ckpt is not None:
-            from ifmatch.match import Matcher
-
-            fitter = Matcher(ckpt, overrides=args.overrides).fitter
-            cfg = fitter.cfg
-            rec["model"] = f"checkpoint {ckpt}"
-        else:
-            cfg = apply_overrides(get_preset(preset), args.overrides)
-            fitter = _fresh_fitter(cfg, work)
-            rec["model"] = (f"freshly initialised {cfg.name}-preset model (untrained; per-step cost as trained, "
-                            "early stopping may end at other steps)")
-        threads = args.threads or cfg.train.num_threads
-        if threads:
-            torch.set_num_threads(int(threads))
-        rec["model_setup_seconds"] = time.perf_counter() - t0
-        topology = "notoes_collapse10pc" if tiny else "anny-noeyes-notongue"
-        if ckpt is None and cfg.data.topology == topology:  # the template's folder already holds such a body
-            body_dir = work / "tpl"
-        else:
-            body_dir = work / "body"
-            make_humans(body_dir, n_train=1, n_test=0, seed=1, topology=topology, progress=False)
-        # A trained model fits a posed body; a fresh model's near-identity deformation does not, and its
-        # k-d tree queries (Chamfer, retrieval) between far-apart point sets cost several times those of a
-        # converged fit. So a fresh model fits the mean rest-pose body (make_humans' template.ply, the same
-        # topology and vertex count), which its undeformed template already matches, as a trained fit would.
-        body_file = body_dir / ("meshes/tr_reg_000.ply" if ckpt is not None else "template.ply")
-        body = load_mesh(body_file)
-        rec["body"] = "posed body tr_reg_000 (seed 1)" if ckpt is not None else "mean rest-pose body (template.ply)"
-        rec.update(preset=cfg.name, topology=topology, body_vertices=int(len(body.vertices)),
-                   body_faces=int(len(body.faces)), template_vertices=int(len(fitter.t_vertices)),
-                   dense_template_points=int(len(fitter.dense)))
-    I = cfg.infer
-    rec["infer_settings"] = {k: getattr(I, k) for k in ("init", "stage1_steps", "stage2_steps", "patience",
-                                                         "n_points", "max_target_points", "retrieval_points",
-                                                         "rotation_search", "dense_template_subdiv")}
-
-    print(f"fitting a {len(body.vertices)}-vertex body ({rec['model']}) ...", flush=True)
-    c0, t0 = time.process_time(), time.perf_counter()
-    fit = fitter.fit(body, seed=0, use_cache=False)
-    rec["seconds_per_shape"] = time.perf_counter() - t0
-    rec["cpu_seconds_per_shape"] = time.process_time() - c0
-    tm = fit.timings
-    rec["init_seconds"] = float(tm.get("init", 0.0))
-    rec["stage1_seconds"] = float(tm.get("stage1", 0.0))
-    rec["stage2_seconds"] = float(tm.get("stage2", 0.0))
-    n1, n2 = len(fit.history.get("stage1", [])), len(fit.history.get("stage2", []))
-    rec["stage1_steps_run"], rec["stage2_steps_run"] = n1, n2
-    # what a fit that never stops early would cost (stage 1 includes the one-off input sampling: a bound)
-    if n1 and n2:
-        rec["seconds_per_shape_all_steps"] = (rec["init_seconds"] + rec["stage1_seconds"] * I.stage1_steps / n1
-                                              + rec["stage2_seconds"] * I.stage2_steps / n2)
-    rec["target_seconds_per_shape"] = INFER_TARGET_S
-    print(f"fit: {rec['seconds_per_shape']:.2f} s (init {rec['init_seconds']:.2f}, stage 1 {rec['stage1_seconds']:.2f}"
-          f" s / {n1} steps, stage 2 {rec['stage2_seconds']:.2f} s / {n2} steps)", flush=True)
-
-    v = np.asarray(body.vertices)
-    t0 = time.perf_counter()
-    res = map_through_templates(v, fit.template_deformed, fit.template_deformed, v,
-                                src_scale=fit.normalisation.scale, outlier_threshold=I.outlier_threshold)
-    rec["map_seconds"] = time.perf_counter() - t0
-
-    # geodesic evaluation of maps of all the target's vertices (ground truth: identity)
-    n = len(v)
-    gt = np.arange(n)
-    G = GeodesicDistances(v, body.faces)
-    S = n if args.geodesic_sources is None else max(1, min(int(args.geodesic_sources), n))
-    if tiny and args.geodesic_sources is None:
-        S = min(n, 200)
-    print(f"geodesics: solving {S} of {n} distance rows ...", flush=True)
-    t0 = time.perf_counter()
-    if S == n:
-        geodesic_error(res.p2p_src_to_tgt, gt, G)  # solves every row the map needs, once
-        gt_eval = gt
-    else:
-        G.distances_from(gt[:S])
-        gt_eval = gt[np.arange(n) % S]  # a map of all n sources whose ground truth lies in the solved rows
-    setup = time.perf_counter() - t0
-    rec["geodesic_rows_solved"] = int(G.n_solves)
-    rec["geodesic_setup_extrapolated"] = bool(S < n)
-    rec["geodesic_setup_seconds"] = setup * (n / S)
-    rng = np.random.default_rng(0)
-    pred = rng.integers(0, n, n)  # another method's map on the same target
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        err = geodesic_error(pred, gt_eval, G)
-        times.append(time.perf_counter() - t0)
-    rec["geodesic_seconds_per_pair"] = float(statistics.median(times))
-    rec["geodesic_pair_points"] = int(err.valid.sum())
-    rec["target_geodesic_seconds_per_pair"] = GEODESIC_TARGET_S
-    if not tiny:
-        rec["meets_targets"] = bool(rec["seconds_per_shape"] <= INFER_TARGET_S
-                                    and rec["geodesic_seconds_per_pair"] <= GEODESIC_TARGET_S)
-    rec["peak_rss_gb"] = _peak_rss_gb()
-    rec["loadavg_before"], rec["loadavg"] = load_before, _loadavg()
-    return rec
-
-
 BENCHMARKS: dict[str, Benchmark] = {
     "preprocess": Benchmark(
         help="seconds per full-size shape (20k surface + 400k volume, exact SDF) and bodies per second",
         run=bench_preprocess,
-        add_arguments=_bench_preprocess_args,
+        add_arguments=add_preprocess_arguments,
     ),
     "train": Benchmark(
         help="seconds per training step of a preset (synthetic data), achieved GFLOP/s vs torch.bmm, peak RSS",
@@ -653,35 +348,49 @@ BENCHMARKS: dict[str, Benchmark] = {
     "infer": Benchmark(
         help="seconds per fitted 13k-vertex body (stages), map seconds, geodesic evaluation per pair",
         run=bench_infer,
-        add_arguments=_bench_infer_args,
+        add_arguments=add_infer_arguments,
     ),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _run_one(args: argparse.Namespace) -> int:
+    """Run the chosen benchmark (or, with ``--compare``, it and REF's side by side); print the JSON last."""
+    setup_anny_cache()
+    if args.compare is not None:
+        record = compare(args.benchmark, args.compare, args.argv, repeats=args.compare_repeats)
+    else:
+        record = BENCHMARKS[args.benchmark].run(args)
+        record["machine"] = machine_info()
+        record["torch_threads"] = torch_threads()
+    sys.stdout.flush()
+    print(json.dumps(record, sort_keys=True))
+    return 0
+
+
+def build_parser() -> ArgumentParser:
     """The ``python -m ifmatch.bench`` parser, one subcommand per entry of :data:`BENCHMARKS`."""
-    parser = argparse.ArgumentParser(prog="python -m ifmatch.bench", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m ifmatch.bench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
     for name, bench in BENCHMARKS.items():
         p = sub.add_parser(name, help=bench.help)
         p.add_argument("--tiny", action="store_true", help="toy sizes: a smoke test, numbers meaningless")
         if bench.add_arguments is not None:
             bench.add_arguments(p)
+        add_compare_arguments(p)
+        p.set_defaults(func=_run_one)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run one benchmark and print its JSON record as the last line of stdout."""
-    args = build_parser().parse_args(argv)
-    from ifmatch.paths import setup_anny_cache
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one benchmark and print its JSON record as the last line of stdout; the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
 
-    setup_anny_cache()
-    record = BENCHMARKS[args.benchmark].run(args)
-    record["machine"] = machine_info()
-    record["torch_threads"] = _torch_threads()
-    sys.stdout.flush()
-    print(json.dumps(record, sort_keys=True))
-    return 0
+    def build() -> ArgumentParser:
+        parser = build_parser()
+        parser.set_defaults(argv=argv)  # --compare reruns the same command line for each side
+        return parser
+
+    return run(build, argv, prog="python -m ifmatch.bench")
 
 
 if __name__ == "__main__":
