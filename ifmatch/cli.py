@@ -121,7 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# option types: a bad value is argparse's one-line error (argparse.ArgumentTypeError)
+# option types: a bad value is argparse's one-line error (argparse.ArgumentTypeError). config and torch are
+# imported when a value is checked, not with this module: cli must import nothing that can fail before run().
 # ----------------------------------------------------------------------------------------------------------
 def _int(text: str, what: str) -> int:
     try:

@@ -24,8 +24,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+import torch
+
 from ..cli import ArgumentParser, device, nonnegative_int, positive_int, preset_name, run
+from ..nets import mlp_layer_shapes
 from ..paths import setup_anny_cache
+from ..train import TrainingSet, loss_weights
 from .bench_compare import add_compare_arguments, compare
 from .bench_infer import add_infer_arguments, bench_infer
 from .bench_preprocess import add_preprocess_arguments, bench_preprocess
@@ -96,9 +101,6 @@ def train_step_flops(cfg, batch_size: int | None = None) -> dict[str, Any]:
     -------
     dict with ``total`` and a per-part breakdown (all in FLOPs, ints), and the per-point forward FLOPs.
     """
-    from ifmatch.nets import mlp_layer_shapes
-    from ifmatch.train import loss_weights
-
     m, d = cfg.model, cfg.data
     B = int(batch_size or cfg.train.batch_size)
     w = loss_weights(cfg.loss)
@@ -145,8 +147,6 @@ class BmmReference:
     """
 
     def __init__(self, batch: int, n: int, hidden: int, device: str = "cpu"):
-        import torch
-
         self.device = device
         self.shape = [int(batch), int(n), int(hidden), int(hidden)]
         self.a = torch.randn(batch, n, hidden, device=device)
@@ -157,8 +157,6 @@ class BmmReference:
         torch.bmm(self.a, self.b, out=self.c)  # warm up
 
     def time(self, flops: float) -> float:
-        import torch
-
         calls = max(1, int(round(flops / self.per_call)))
         _sync(self.device)
         t0 = time.perf_counter()
@@ -183,10 +181,6 @@ def fake_training_set(cfg, n_shapes: int, *, n_template_vertices: int = 1229, se
     The template has ``n_template_vertices`` vertices on the sphere and ``2 V - 4`` random faces (a closed
     mesh's count: 1229 vertices / 2454 faces is the cpu preset's ``notoes_collapse10pc``).
     """
-    import numpy as np
-
-    from ifmatch.train import TrainingSet
-
     rng = np.random.default_rng(seed)
     d = cfg.data
     V, F = int(n_template_vertices), 2 * int(n_template_vertices) - 4
