@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from ifmatch.data.corrupt import make_variants
+from ifmatch.data.variants import make_variants
 
 TINY_TRAIN = ["train.max_steps=4", "train.max_minutes=none", "train.checkpoint_every=100"]
 TINY_INFER = ["infer.stage1_steps=3", "infer.stage2_steps=3", "infer.n_points=128", "infer.retrieval_points=64"]

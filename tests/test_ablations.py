@@ -65,7 +65,8 @@ def test_fidelity_switches_change_what_they_say():
     assert ab.ablation_config("sdr_kernel_linear").loss.sdr_kernel == "linear"
     assert ab.ablation_config("volume_displacement").loss.volume_form == "displacement"
     assert ab.ablation_config("def_activation_sine").model.def_activation == "sine"
-    cfg = apply_overrides(ab.ablation_config("test_time_dropout"), list(ab.ABLATIONS["test_time_dropout"].infer_overrides))
+    cfg = apply_overrides(ab.ablation_config("test_time_dropout"),
+                          list(ab.ABLATIONS["test_time_dropout"].infer_overrides))
     assert cfg.model.test_time_dropout
 
 

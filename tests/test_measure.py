@@ -19,4 +19,5 @@ def test_load_and_peak_memory():
     assert la is None or (len(la) == 3 and all(v >= 0 for v in la))
     blob = bytearray(64 * 1024 ** 2)  # 64 MiB touched: the peak is at least that much above nothing
     blob[::4096] = b"x" * len(blob[::4096])
-    assert peak_rss_gb() >= 64 / 1024 and peak_rss_gb() == resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
+    assert peak_rss_gb() >= 64 / 1024
+    assert peak_rss_gb() == resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2

@@ -7,7 +7,8 @@ Notebook ``07_ablations`` and ``ifmatch experiments ablations`` share it.
 :class:`ifmatch.match.Matcher` at test time), a description that states the train / test objective, and the
 paper's numbers (supplementary Table "ablation", mean geodesic error x 100 on SHREC'19 and FAUST-remesh).
 Entries with ``kind == "fidelity"`` are not in the paper: they switch one piece from the paper's version to
-what the authors' public code does (README, "Paper defaults and the public code's choices"), so a run can measure which is better.
+what the authors' public code does (README, "Paper defaults and the public code's choices"), so a run can
+measure which is better.
 
 Ablations whose training overrides are equal share one training (``ours``, ``te_wo_sdr``, ``wo_chamfer``,
 ``test_time_dropout``): :func:`training_groups` deduplicates them and :func:`run_ablations` trains each
@@ -278,8 +279,8 @@ def _write_ablation_files(out: Path, table: list[dict], groups: Mapping[str, lis
     ]
     write_table(out, "ablations", header, rows, "Ablations: mean geodesic error x 100", notes)
     atomic_write_bytes(out / "ablations.json", json.dumps(
-        {"preset": preset, "seed": seed, "variants": list(variants), "extra_train_overrides": list(extra_train_overrides),
-         "groups": groups, "rows": table}, indent=1, default=str).encode())
+        {"preset": preset, "seed": seed, "variants": list(variants),
+         "extra_train_overrides": list(extra_train_overrides), "groups": groups, "rows": table}, indent=1, default=str).encode())
 
 
 def read_ablation_table(out_dir: str | os.PathLike) -> list[dict]:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cli import device, int_list, name_list, nonnegative_int, positive_int, preset_name
-from ..data.corrupt import VARIANTS
+from ..data.variants import VARIANTS
 from .ablations import ABLATIONS, DEFAULT_VARIANTS, check_orderings, run_ablations
 from .sweeps import run_sweeps
 from .training_size import TRAINING_SIZES, training_size_sweep

@@ -2,7 +2,7 @@
 
 Notebook ``06_robustness`` and ``ifmatch experiments sweeps`` share them.
 
-:func:`level_sweep` makes one benchmark per corruption level (:func:`ifmatch.data.corrupt.make_variants` with
+:func:`level_sweep` makes one benchmark per corruption level (:func:`ifmatch.data.variants.make_variants` with
 one amount changed) and scores every method on it with :func:`ifmatch.eval.benchmark.evaluate_benchmark`;
 :func:`noise_sweep` (SHREC'19 scenario 3: 20% outliers plus Gaussian noise of varying sigma) and
 :func:`clutter_sweep` (FAUST clutter at 10-30%) are its two supplementary instances, and :func:`run_sweeps`
@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from ..data.corrupt import VARIANTS, make_variants
+from ..data.variants import VARIANTS, make_variants
 from ..data.io import atomic_write_bytes
 from ..errors import InputError
 from ..eval.baselines import euclidean_nn
@@ -51,7 +51,7 @@ def level_sweep(
     """Mean geodesic error x 100 of every method at every level of one corruption amount.
 
     For each level a benchmark ``out_dir/<variant>_<param>_<level>/`` is written with
-    :func:`ifmatch.data.corrupt.make_variants` (``variant`` with ``param=level`` and ``fixed`` amounts) from the
+    :func:`ifmatch.data.variants.make_variants` (``variant`` with ``param=level`` and ``fixed`` amounts) from the
     clean bodies and scored with :func:`ifmatch.eval.benchmark.evaluate_benchmark`.
 
     Parameters
@@ -86,7 +86,8 @@ def level_sweep(
     try:
         for lv in levels:
             d = root / f"{variant}_{param}_{lv:g}"
-            make_variants(clean_bodies, d / "bench", seed, variants=[variant], **{variant: {**(fixed or {}), param: lv}})
+            make_variants(clean_bodies, d / "bench", seed, variants=[variant],
+                          **{variant: {**(fixed or {}), param: lv}})
             res = evaluate_benchmark(d / "bench", dict(matcher_by_name), d / "results", clean_dir=clean_dir,
                                      pairs=pairs, seed=seed, progress=progress, keypoints="none")
             for m in matcher_by_name:
@@ -160,7 +161,8 @@ def run_sweeps(
     out.mkdir(parents=True, exist_ok=True)
     infer = list(extra_infer_overrides)
     methods: dict[str, Callable] = {
-        "ifmatch": Matcher(Path(checkpoint) if checkpoint else None, overrides=infer, cache_dir=out / "fits" / "ifmatch")}
+        "ifmatch": Matcher(Path(checkpoint) if checkpoint else None, overrides=infer,
+                           cache_dir=out / "fits" / "ifmatch")}
     if surface_only_checkpoint is not None:
         methods["surface_only"] = Matcher(Path(surface_only_checkpoint), overrides=[*infer, "infer.use_sdr=false"],
                                           cache_dir=out / "fits" / "surface_only")
