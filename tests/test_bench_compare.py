@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 import ifmatch
-from _studies import run_bench
 from ifmatch.errors import IfmatchError, InputError
 from ifmatch.studies import bench_compare as bc
 
@@ -91,8 +90,9 @@ def test_refs_are_folders_or_commits(tmp_path):
 
 @pytest.mark.slow
 def test_compare_against_the_working_tree_itself_tiny():
-    rec = run_bench("train", "--tiny", "--steps", "1", "--warmup", "0", "--compare", str(ROOT),
-                    "--compare-repeats", "1")
+    """Two real runs of the tiny train bench (the parent in this process: the sides run in their own anyway)."""
+    argv = ["train", "--tiny", "--steps", "1", "--warmup", "0", "--compare", str(ROOT), "--compare-repeats", "1"]
+    rec = json.loads(json.dumps(bc.compare("train", str(ROOT), argv, repeats=1)))  # what the last line holds
     assert rec["benchmark"] == "train" and rec["compare"] is True and rec["figure"] == "seconds_per_step"
     assert rec["order"] == ["new", "old"] and rec["argv"] == ["train", "--tiny", "--steps", "1", "--warmup", "0"]
     for side in ("new", "old"):

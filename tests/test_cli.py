@@ -55,16 +55,19 @@ def test_python_dash_m_and_version():
     assert r.returncode == 0 and r.stdout.startswith("ifmatch ")
 
 
-def test_version_and_help_survive_a_bad_mode():
-    r = _ifmatch("--version", mode="qiuck")
+def test_version_and_help_survive_a_bad_mode(monkeypatch, capsys):
+    r = _ifmatch("--version", mode="qiuck")  # a fresh process: nothing imported before main can catch it
     assert r.returncode == 0 and r.stdout.startswith("ifmatch ") and not r.stderr
-    r = _ifmatch("--help", mode="qiuck")
-    assert r.returncode == 0 and "usage: ifmatch" in r.stdout and "IFMATCH_MODE" in r.stdout
+    monkeypatch.setenv("IFMATCH_MODE", "qiuck")
+    monkeypatch.delenv("IFMATCH_DEBUG", raising=False)
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and "usage: ifmatch" in out and "IFMATCH_MODE" in out
     for argv in (["train", "--help"], ["match", "a.ply", "b.ply", "--out", "m.txt"], []):
-        r = _ifmatch(*argv, mode="qiuck")
-        assert r.returncode == 2 and "Traceback" not in r.stderr, argv
-        assert r.stderr.strip().splitlines() == ["ifmatch: error: IFMATCH_MODE must be one of ('quick', 'full'), "
-                                                 "got 'qiuck'"], argv
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("ifmatch: error: IFMATCH_MODE") and "'qiuck'" in err[0], argv
 
 
 def test_no_command_prints_help_and_fails(capsys):

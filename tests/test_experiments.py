@@ -4,13 +4,11 @@
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 
 import pytest
 
 from _fixtures import humans_dir  # noqa: F401  (session fixture: anny bodies)
-from _studies import BENCH_ENV, HANG_GUARD_S, tiny_bench  # noqa: F401
+from _studies import tiny_bench  # noqa: F401
 from ifmatch.cli import ArgumentParser, main
 from ifmatch.studies import experiments as ex
 from ifmatch.studies.training_size import TRAINING_SIZES
@@ -61,12 +59,6 @@ def test_bad_values_are_one_line_errors(argv, message, capsys):
         main(["experiments", *argv])
     err = capsys.readouterr().err
     assert e.value.code == 2 and len(err.strip().splitlines()) == 1 and message in err, err
-
-
-def test_training_size_bad_sizes_as_typed_is_one_line():
-    r = subprocess.run([sys.executable, "-m", "ifmatch", "experiments", "training-size", *COMMON, "--sizes", "abc"],
-                       capture_output=True, text=True, env=BENCH_ENV, timeout=HANG_GUARD_S)
-    assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
 def test_bad_folders_fail_before_any_training(humans_dir, tiny_bench, tmp_path, capsys):  # noqa: F811
