@@ -1,22 +1,20 @@
-"""ifmatch.studies.machine: the machine record of every bench, against what os and /proc say."""
+"""ifmatch.studies.measure: the load, peak memory and thread count every bench record carries."""
 
-import os
 import resource
 
-from ifmatch.studies.machine import loadavg, machine_info, peak_rss_gb, torch_threads
+import torch
+
+from ifmatch.studies.measure import loadavg, peak_rss_gb, sync, torch_threads
 
 
-def test_machine_record_matches_the_os():
-    m = machine_info()
-    assert m["os_cpu_count"] == os.cpu_count() and m["logical_cpus"] >= 1
-    assert 1 <= m["usable_cpus"] <= os.cpu_count()
-    assert m["physical_cores"] is None or 1 <= m["physical_cores"] <= m["logical_cpus"]
-    assert torch_threads() >= 1
-
-
-def test_load_and_peak_memory():
+def test_threads_and_load():
+    assert torch_threads() == torch.get_num_threads() >= 1
     la = loadavg()
     assert la is None or (len(la) == 3 and all(v >= 0 for v in la))
+    sync("cpu")  # nothing to wait for on the CPU
+
+
+def test_peak_memory():
     blob = bytearray(64 * 1024 ** 2)  # 64 MiB touched: the peak is at least that much above nothing
     blob[::4096] = b"x" * len(blob[::4096])
     assert peak_rss_gb() >= 64 / 1024

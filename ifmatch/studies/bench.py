@@ -1,11 +1,11 @@
 """Benchmarks: ``python -m ifmatch.bench {preprocess,train,infer} [--tiny] [--compare REF]``.
 
-Each benchmark prints what it does, then, as its **last line**, one JSON object with its numbers and a
-``machine`` record (CPU model, cores, ``os.cpu_count()``) and ``torch_threads``, so results from different
-machines can be told apart. ``--tiny`` runs the same code paths at toy sizes (a smoke test, numbers
-meaningless). ``--compare REF`` (a git ref or a folder holding an ifmatch checkout) runs this code's bench and
-REF's side by side, interleaved, and prints both figures and their ratio instead
-(:mod:`ifmatch.studies.bench_compare`).
+Each benchmark prints what it does, then, as its **last line**, one JSON object with its numbers, a
+``machine`` record (:func:`ifmatch.eval.machine.machine_info`: CPU model, cores, ``os.cpu_count()``) and
+``torch_threads``, so results from different machines can be told apart. ``--tiny`` runs the same code paths
+at toy sizes (a smoke test, numbers meaningless). ``--compare REF`` (a git ref or a folder holding an ifmatch
+checkout) runs this code's bench and REF's side by side, interleaved, and prints both figures and their ratio
+instead (:mod:`ifmatch.studies.bench_compare`).
 
 The benches live in :mod:`~ifmatch.studies.bench_preprocess`, :mod:`~ifmatch.studies.bench_infer` and, for the
 training step (its FLOP model, the ``torch.bmm`` reference and a synthetic training set), here. Add one by
@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from ..cli import ArgumentParser, device, nonnegative_int, positive_int, preset_name, run
+from ..eval.machine import machine_info
 from ..nets import mlp_layer_shapes
 from ..paths import setup_anny_cache
 from ..train import TrainingSet, loss_weights
@@ -36,12 +37,12 @@ from .bench_infer import add_infer_arguments, bench_infer
 from .bench_preprocess import add_preprocess_arguments, bench_preprocess
 # the train bench's step below calls these under their former private names (its loop is left as it is until
 # it calls the training's own step)
-from .machine import loadavg as _loadavg
-from .machine import machine_info, torch_threads
-from .machine import peak_rss_gb as _peak_rss_gb
-from .machine import sync as _sync
+from .measure import loadavg as _loadavg
+from .measure import peak_rss_gb as _peak_rss_gb
+from .measure import sync as _sync
+from .measure import torch_threads
 
-__all__ = ["Benchmark", "BENCHMARKS", "machine_info", "bench_preprocess", "bench_train", "bench_infer",
+__all__ = ["Benchmark", "BENCHMARKS", "bench_preprocess", "bench_train", "bench_infer",
            "train_step_flops", "fake_training_set", "build_parser", "main"]
 
 TRAIN_TARGET_FLOP_RATIO = 0.35  # achieved step rate / plain torch.bmm rate

@@ -31,8 +31,9 @@ from typing import Any, Sequence
 
 from ..cli import positive_int
 from ..errors import IfmatchError, InputError
+from ..eval.machine import machine_info
 from ..paths import PACKAGE_DIR, cache_dir
-from .machine import loadavg, machine_info
+from .measure import loadavg
 
 __all__ = ["FIGURES", "add_compare_arguments", "child_argv", "resolve_ref", "compare"]
 

@@ -23,7 +23,7 @@ from ..infer import Fitter
 from ..match import Matcher, dense_template_points, map_through_templates
 from ..model import IFMatchModel
 from ..paths import ASSETS_DIR
-from .machine import loadavg, peak_rss_gb
+from .measure import loadavg, peak_rss_gb
 
 __all__ = ["INFER_TARGET_S", "GEODESIC_TARGET_S", "add_infer_arguments", "bench_infer"]
 
