@@ -17,6 +17,7 @@ import sys
 
 from . import __version__
 from .errors import IfmatchError
+from .threads import configure_threads
 
 # (group, module): group None means a top-level subcommand, "data" means `ifmatch data <name>`.
 COMMAND_MODULES: list[tuple[str | None, str]] = [
@@ -37,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Dense non-rigid shape matching with implicit field supervision (ECCV 2022).",
     )
     parser.add_argument("--version", action="version", version=f"ifmatch {__version__}")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="torch threads (default: IFMATCH_THREADS, else 1; see docs/threads.md)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     data = sub.add_parser("data", help="make data sets: synthetic humans, corrupted benchmark variants")
     data_sub = data.add_subparsers(dest="data_command", metavar="WHAT")
@@ -57,12 +60,19 @@ def _one_line(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    try:  # building the parser reads IFMATCH_MODE (default sizes in --help): a bad value is one line too
+        parser = build_parser()
+    except IfmatchError as exc:
+        if os.environ.get("IFMATCH_DEBUG"):
+            raise
+        print(f"ifmatch: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
+        configure_threads(args.threads)
         code = args.func(args)
     except KeyboardInterrupt:
         print("ifmatch: interrupted", file=sys.stderr)
