@@ -5,7 +5,7 @@ One :class:`Config` holds everything a run needs, in five sections::
     Config(data=DataConfig, model=ModelConfig, loss=LossConfig, train=TrainConfig, infer=InferConfig, name=str)
 
 The dataclass defaults are the paper's values (ECCV 2022, §3.4 "Implementation details" and the supplementary);
-where the paper is silent the default is the authors' public code (``/work/shared/notes/method.md``) and the
+where the paper is silent the default is the authors' public code (``docs/method_notes.md``) and the
 field's comment says so. Three presets (:data:`PRESETS`):
 
 ``quick``
@@ -14,7 +14,7 @@ field's comment says so. Three presets (:data:`PRESETS`):
 ``cpu``
     the shipped model's sizes (it was trained with ``loss_preset("upstream")``, chosen on a validation split;
     README): 60 epochs of 500 bodies train on 2 CPU cores in 30-80 min. Small hypernetwork heads (the heads'
-    parameters dominate the step time at small point counts, see toolchain.md), a coarse training topology.
+    parameters dominate the step time at small point counts, see docs/toolchain.md), a coarse training topology.
 ``paper``
     the paper's sizes: latent 512, SIREN width 256, heads 256, dropout 0.2, batch 20, 30 epochs, lr 1e-4,
     4000 surface and 8000 SDR points per shape. Needs a GPU.
@@ -76,7 +76,7 @@ class DataConfig:
     """Training data and per-step point counts (all counts are per shape)."""
 
     # anny topology of the synthetic training bodies: "anny-noeyes-notongue" (full, ~13k vertices, paper
-    # scale) or a coarse one such as "notoes_collapse10pc" (~1.2k vertices; cpu/quick, see calibration.md)
+    # scale) or a coarse one such as "notoes_collapse10pc" (~1.2k vertices; cpu/quick, see docs/calibration.md)
     topology: str = "anny-noeyes-notongue"
     # number of synthetic training bodies / held-out test bodies (`ifmatch data humans`)
     n_train: int = 1000
@@ -274,7 +274,7 @@ class InferConfig:
     # term); a training-size prior weight (upstream: 1e6 on mean(alpha^2)) would pin the latent when added to an unweighted Chamfer
     latent_weight: float = 0.0
     # latent initialisation: "mean" (mean training latent) or "retrieval" (the training latents whose deformed
-    # templates fit the input best by Chamfer; calibration.md: mean init was up to 13x worse). The paper does
+    # templates fit the input best by Chamfer; docs/calibration.md: mean init was up to 13x worse). The paper does
     # not say; upstream starts from training latent #0.
     init: str = "retrieval"
     # number of retrieved latents refined independently (the best final fit wins); 1 with init="mean"
@@ -329,7 +329,7 @@ LOSS_WEIGHTS: dict[str, dict[str, Any]] = {
                   sdf_value=3e3, sdf_offsurface=1e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
                   sdr_kernel="multiquadric", sdr_eps0=1e-2, sdr_eta=0.1, sdr_k=8,
                   sdr_surface=0.0, sdr_surface_eta=0.5, volume_form="deformation", surf_squared=False),
-    # the public code (method.md): off-surface 5e2, surf 5e3 squared, vol 0.1 on det(grad D), linear kernel,
+    # the public code (docs/method_notes.md): off-surface 5e2, surf 5e3 squared, vol 0.1 on det(grad D), linear kernel,
     # SDR 2e2 on near-surface points (clamp 0.1) + 2e2 on template surface points (clamp 0.5)
     "upstream": dict(sdf=1.0, surf=5e3, sdr=2e2, smooth=5.0, vol=0.1, latent=1e6 / 256,
                      sdf_value=3e3, sdf_offsurface=5e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
@@ -399,10 +399,10 @@ def get_preset(name: str) -> Config:
 
 
 def default_preset_name() -> str:
-    """``"quick"`` in quick mode (``IFMATCH_MODE=quick``), else ``"cpu"``."""
-    from .mode import is_quick
+    """``"quick"`` when ``IFMATCH_MODE=quick`` is set, else ``"cpu"`` (see :mod:`ifmatch.mode`)."""
+    from .mode import explicitly_quick
 
-    return "quick" if is_quick() else "cpu"
+    return "quick" if explicitly_quick() else "cpu"
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ import numpy as np
 from ifmatch import __version__
 from ifmatch.data.cache import cache_key, cached_npz, load_entry
 from ifmatch.errors import CacheError, IfmatchError, InputError
-from ifmatch.mode import is_quick
+from ifmatch.mode import explicitly_quick
 from ifmatch.data.sdf import METHODS, check_mesh, orient_outward, resolve_method, signed_distance
 
 __all__ = [
@@ -83,8 +83,9 @@ QUICK_SIZES = (2_000, 20_000)
 
 
 def default_sizes() -> tuple[int, int]:
-    """``(n_surface, n_volume)``: (20000, 400000) as in the paper, (2000, 20000) in quick mode."""
-    return QUICK_SIZES if is_quick() else FULL_SIZES
+    """``(n_surface, n_volume)``: (20000, 400000) as in the paper, (2000, 20000) with ``IFMATCH_MODE=quick``
+    (set, not merely unset: see :mod:`ifmatch.mode`)."""
+    return QUICK_SIZES if explicitly_quick() else FULL_SIZES
 
 
 def as_generator(rng: np.random.Generator | int | None) -> np.random.Generator:
