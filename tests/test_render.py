@@ -150,6 +150,28 @@ def test_plot_accuracy_and_sweep():
         plots.plot_sweep([1, 2], {"a": [1]})
 
 
+def test_one_colour_per_method_across_figures():
+    t = np.linspace(0, 0.2, 11)
+    f = np.clip(t * 5, 0, 1)
+    # ZoomOut runs on meshes only: with the default colour cycle Euclidean NN took ZoomOut's colour on clouds
+    fig1, ax1 = plots.plot_accuracy_curves({"ifmatch": (t, f), "zoomout": (t, f), "euclidean": (t, f)})
+    fig2, ax2 = plots.plot_accuracy_curves({"ifmatch": (t, f), "euclidean": (t, f)})
+    fig3, ax3 = plots.plot_sweep([1, 2], {"euclidean": [3, 4], "surface_only": [1, 2], "ifmatch": [1, 1]})
+    colours = {}
+    for ax in (ax1, ax2, ax3):
+        for line in ax.get_lines():
+            colours.setdefault(line.get_label(), set()).add(matplotlib.colors.to_hex(line.get_color()))
+    assert all(len(c) == 1 for c in colours.values()), colours
+    assert len({c.pop() for c in colours.values()}) == 4  # four methods, four colours
+    for fig in (fig1, fig2, fig3):
+        plt.close(fig)
+    assert plots.method_colour("ifmatch (quick stand-in)") == plots.method_colour("ifmatch")
+    assert plots.method_colour("euclidean_nn") == plots.method_colour("euclidean")
+    other = plots.method_colour("ifmatch, paper weights")
+    assert other == plots.method_colour("ifmatch, paper weights") and other in plots.OTHER_COLOURS
+    assert not set(plots.OTHER_COLOURS) & set(plots.METHOD_COLOURS.values())
+
+
 def test_plot_sdf_slice_sphere():
     def sphere(P):
         return np.linalg.norm(P, axis=1) - 0.5

@@ -6,6 +6,7 @@ saved here, so notebooks and scripts decide (``fig.savefig(...)``).
 
 from __future__ import annotations
 
+import zlib
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -24,6 +25,43 @@ def _axes(ax: Any, figsize: tuple[float, float] = (5.0, 3.5)):
 
 # columns of a training log that are not loss terms (never drawn as curves)
 BOOKKEEPING = ("step", "epoch", "seconds")
+
+# One colour per method in every figure (accuracy curves, sweeps, training size), whatever else is drawn
+# beside it: matplotlib's default colour cycle follows the order of the lines, so a method whose neighbour is
+# missing from one panel (ZoomOut on point clouds) would change colour from one figure to the next.
+METHOD_COLOURS: dict[str, str] = {
+    "ifmatch": "#1f77b4",        # blue
+    "surface_only": "#ff7f0e",   # orange
+    "zoomout": "#2ca02c",        # green
+    "euclidean": "#7f7f7f",      # grey: the baseline
+    "euclidean_nn": "#7f7f7f",
+}
+# colours for any other name (a fixed function of the name, never one of the above)
+OTHER_COLOURS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf", "#393b79", "#637939")
+
+
+def method_colour(name: str) -> str:
+    """The colour of a method in every figure of the package.
+
+    ``name`` is looked up in :data:`METHOD_COLOURS`, then without a trailing parenthesised qualifier
+    (``"ifmatch (quick stand-in)"`` is drawn as ``"ifmatch"``); any other name gets a colour of
+    :data:`OTHER_COLOURS` chosen by a checksum of the name, so it too is the same in every figure.
+
+    Parameters
+    ----------
+    name : str
+
+    Returns
+    -------
+    str, a ``#rrggbb`` colour.
+    """
+    key = str(name).strip()
+    if key in METHOD_COLOURS:
+        return METHOD_COLOURS[key]
+    base = key.split(" (", 1)[0].strip() if key.endswith(")") else key
+    if base in METHOD_COLOURS:
+        return METHOD_COLOURS[base]
+    return OTHER_COLOURS[zlib.crc32(key.encode()) % len(OTHER_COLOURS)]
 
 
 def _loss_series(log: Any, x_key: str) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], str]:
@@ -115,6 +153,8 @@ def plot_accuracy_curves(
 ):
     """Cumulative accuracy curves (Kim et al. 2011): fraction of points under each error threshold.
 
+    Each method is drawn in its :func:`method_colour`.
+
     Parameters
     ----------
     curves : dict method -> (thresholds (T,), fractions (T,))
@@ -138,7 +178,7 @@ def plot_accuracy_curves(
             raise InputError(f"{name}: thresholds and fractions must be 1-D of equal length, got {t.shape}, {f.shape}")
         if f.size and (f.min() < 0 or f.max() > 1):
             raise InputError(f"{name}: fractions must lie in [0, 1]")
-        ax.plot(t, 100 * f if percent else f, label=str(name), lw=1.5)
+        ax.plot(t, 100 * f if percent else f, label=str(name), lw=1.5, color=method_colour(name))
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 100 if percent else 1)
@@ -270,6 +310,8 @@ def plot_sweep(
 ):
     """A parameter sweep: one line per method over the swept amount (e.g. error vs. clutter fraction).
 
+    Each method is drawn in its :func:`method_colour`.
+
     Parameters
     ----------
     x : (K,) float
@@ -296,7 +338,7 @@ def plot_sweep(
         yv = np.asarray(y, dtype=np.float64)
         if yv.shape != xv.shape:
             raise InputError(f"{name}: {len(yv)} values for {len(xv)} x values")
-        ax.plot(xv, yv, marker=marker, label=str(name), lw=1.5)
+        ax.plot(xv, yv, marker=marker, label=str(name), lw=1.5, color=method_colour(name))
     if logx:
         ax.set_xscale("log")
     ax.set_xlabel(xlabel)
