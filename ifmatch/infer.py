@@ -5,7 +5,7 @@ Stages, for one input (mesh or point cloud) in the canonical frame (Y up, facing
 0. Normalise like the training shapes; optional rotation search over a coarse yaw grid (plus an
    upside-down flip) for inputs that are not upright; the latent starts from the mean training latent
    (``init="mean"``) or from the training latent whose deformed template fits the input best by Chamfer
-   (``init="retrieval"``: calibration showed mean-latent starts can land in far worse local minima).
+   (``init="retrieval"``: docs/calibration.md showed mean-latent starts can land in far worse local minima).
 1. MAP (Eq. 9): only the latent moves, under the SDF terms on the input (a mesh: its surface samples with
    normals and volume samples with exact signed distances, plus L_SDR; a point cloud: sdf 0 on its points, no
    normal term, eikonal and off-surface terms on random points) and the latent prior. Early stop on stall.

@@ -6,7 +6,7 @@ For each deformed template point ``x_hat`` we take its ``K`` nearest neighbours 
 target's pre-computed SDF samples, build the ``K x K`` kernel matrix ``Phi_ij = phi(|p_i - p_j|)``, solve
 ``Phi w = Delta`` for the neighbours' SDF values ``Delta`` and evaluate ``sigma_hat = sum_k w_k phi(|x_hat - p_k|)``.
 
-Design choices (see ``shared/notes/method.md``):
+Design choices (see ``docs/method_notes.md``):
 
 * Two kernels: the paper's shifted multiquadric ``sqrt(eps0 + r^2)`` (default) and the public code's linear
   ``phi(r) = r``.

@@ -171,7 +171,7 @@ def test_parameter_counts_match_the_analytic_count(preset):
 
 
 def test_parameter_counts_of_upstream_sizes():
-    # method.md: heads latent -> 256 -> 256 -> numel; ~105M parameters at width 256, ~411M at width 512
+    # docs/method_notes.md: heads latent -> 256 -> 256 -> numel; ~105M parameters at width 256, ~411M at width 512
     c256 = count_parameters(ModelConfig(latent_dim=256, sdf_hidden=256, def_hidden=256, hyper_hidden=256))
     c512 = count_parameters(ModelConfig(latent_dim=512, sdf_hidden=512, def_hidden=512, hyper_hidden=256))
     assert 103e6 < c256["networks"] < 107e6

@@ -12,7 +12,7 @@ Angles are anatomical and in degrees; every one is stored in the returned record
 Conventions (anny frame: Z up, -Y is the front, +X is the subject's left; ``local-ref`` parameterisation:
 a rotation of each bone about its head, relative to its parent, in world-aligned axes of the rest pose).
 Everything is written for the left side; a right-side rotation is the mirror ``S R S``, ``S = diag(-1, 1, 1)``
-(anny.md: rx kept, ry and rz negated).
+(anny's convention: rx kept, ry and rz negated).
 
 =================  ============================================================================
 DOF                meaning (positive direction)

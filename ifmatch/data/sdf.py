@@ -1,6 +1,6 @@
 """The one signed-distance function of the package: negative inside, positive outside.
 
-Two routes, both through libigl (see ``shared/notes/toolchain.md`` for timings):
+Two routes, both through libigl (see ``docs/toolchain.md`` for timings):
 
 ``"exact"``
     ``igl.signed_distance`` with the angle-weighted pseudonormal sign test. Exact distance and sign for a

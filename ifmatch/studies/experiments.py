@@ -9,7 +9,7 @@ Ablations
 :class:`ifmatch.match.Matcher` at test time), a description that states the train / test objective, and the
 paper's numbers (supplementary Table "ablation", mean geodesic error x 100 on SHREC'19 and FAUST-remesh).
 Entries with ``kind == "fidelity"`` are not in the paper: they switch one piece from the paper's version to
-what the authors' public code does (``shared/notes/method.md``), so a run can measure which is better.
+what the authors' public code does (``docs/method_notes.md``), so a run can measure which is better.
 
 Ablations whose training overrides are equal share one training (``ours``, ``te_wo_sdr``, ``wo_chamfer``,
 ``test_time_dropout``): :func:`training_groups` deduplicates them and :func:`run_ablations` trains each
@@ -130,7 +130,7 @@ ABLATIONS: dict[str, Ablation] = {
     "wo_chamfer": Ablation(
         "w/o Opt (Chamfer)", (), ("infer.stage2_steps=0",),
         "training as ours; test MAP only, no Chamfer refinement (Eq. 10)", 10.8, 5.0),
-    # -- paper vs public code (method.md): not in the paper's table ---------------------------------------
+    # -- paper vs public code (docs/method_notes.md): not in the paper's table ---------------------------------------
     "sdr_kernel_linear": Ablation(
         "SDR kernel linear", ("loss.sdr_kernel=linear",), (),
         "public code's RBF phi(r) = r instead of the paper's multiquadric sqrt(eps0 + r^2)", kind="fidelity"),
