@@ -3,8 +3,9 @@
 1. Makes two held-out anny bodies (seed 1000, full 13,348-vertex topology: not the training topology, and
    not the training seed), and corrupts the source with a benchmark variant (default: noisy point cloud).
 2. Matches the corrupted source to the clean target with the shipped model (``ifmatch/assets/model_cpu.pt``)
-   or ``--checkpoint``. Without either, it trains a small stand-in model with the package's own command
-   (quick preset, about a minute) and says so loudly: its numbers are not the shipped model's.
+   or ``--checkpoint``; without either it stops with a one-line error (it never trains a model: the shipped
+   one is committed). Torch runs on one thread unless ``--threads`` / ``IFMATCH_THREADS`` say otherwise
+   (``docs/threads.md``).
 3. Writes the colour-transfer picture, the variants gallery and the map, and prints the mean geodesic error
    (Princeton protocol, x 100) of ifmatch and of the Euclidean nearest-neighbour baseline on the same pair.
 """
@@ -18,49 +19,29 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data import corrupt
+from ..data.humans import make_humans
+from ..data.io import Shape, load_mesh, save_cloud, save_map
 from ..errors import InputError
-
-
-def _stand_in_checkpoint(out: Path, seed: int) -> Path:
-    from ..config import apply_overrides, get_preset
-    from ..data.humans import make_humans
-    from ..train import load_training_set, train
-
-    ckpt = out / "stand_in_model" / "last.pt"
-    if ckpt.exists():
-        return ckpt
-    data = out / "stand_in_data"
-    make_humans(data, n_train=24, n_test=1, seed=seed, topology="notoes_collapse10pc", progress=True)
-    cfg = apply_overrides(get_preset("quick"), ["train.max_steps=300", "train.max_minutes=3"])
-    ts = load_training_set(data, cfg, workers=1)
-    train(cfg, ts, ckpt.parent)
-    return ckpt
+from ..eval import baselines, geodesics, metrics
+from ..match import Matcher, default_checkpoint
+from ..viz.render import gallery_of_variants, render_pair_colour_transfer
 
 
 def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy_cloud", seed: int = 1000,
              topology: str = "anny-noeyes-notongue", n_eval: int = 1000) -> dict:
-    """Run the demo; returns the printed summary as a dict (also written to ``out/summary.json``)."""
-    from ..eval import baselines, geodesics, metrics
-    from ..data import corrupt
-    from ..data.humans import make_humans
-    from ..data.io import Shape, load_mesh, save_cloud, save_map
-    from ..match import Matcher, default_checkpoint
-    from ..viz.render import gallery_of_variants, render_pair_colour_transfer
+    """Run the demo; returns the printed summary as a dict (also written to ``out/summary.json``).
 
+    ``checkpoint`` None means the shipped model (:func:`ifmatch.match.default_checkpoint`, an
+    :class:`~ifmatch.errors.InputError` if the checkout lacks it).
+    """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    label = "shipped model"
     if checkpoint is None:
-        try:
-            checkpoint = default_checkpoint()
-        except InputError:
-            print("NOTE: no shipped model in this checkout; training a small STAND-IN model (quick preset). "
-                  "Its errors are NOT those of the shipped model.")
-            checkpoint = _stand_in_checkpoint(out, seed=7)
-            label = "stand-in quick model (trained by the demo)"
+        checkpoint, label = default_checkpoint(), "shipped model"
     else:
         label = f"checkpoint {checkpoint}"
+    out.mkdir(parents=True, exist_ok=True)
     bodies = out / "bodies"
     if not (bodies / "split.json").exists():
         make_humans(bodies, n_train=1, n_test=2, seed=seed, topology=topology, progress=True)
@@ -123,10 +104,8 @@ def add_cli(sub) -> None:
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from ..data.corrupt import VARIANTS
-
-    if args.variant not in VARIANTS:
-        raise InputError(f"unknown variant {args.variant!r}; choose one of {sorted(VARIANTS)}")
+    if args.variant not in corrupt.VARIANTS:
+        raise InputError(f"unknown variant {args.variant!r}; choose one of {sorted(corrupt.VARIANTS)}")
     s = run_demo(args.out, checkpoint=args.checkpoint, variant=args.variant, seed=args.seed, topology=args.topology)
     print(f"model: {s['model']}")
     print(f"pair: {s['pair'][0]} ({s['variant']}, {s['n_source_points']} points) -> {s['pair'][1]} (clean mesh)")
