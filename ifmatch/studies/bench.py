@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ifmatch.threads import configure_threads
+
 __all__ = ["Benchmark", "BENCHMARKS", "machine_info", "bench_preprocess", "main"]
 
 PREPROCESS_TARGET_S = 3.0  # seconds per full-size shape on 2 cores
@@ -471,7 +473,8 @@ def _bench_infer_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="cpu", help="preset of a fresh model and of the infer settings (default cpu)")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="trained checkpoint (default: ifmatch/assets/model_cpu.pt if present, else a fresh model)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: IFMATCH_THREADS, else 1; docs/threads.md)")
     p.add_argument("--geodesic-sources", type=int, default=None,
                    help="solve only this many distance rows and extrapolate the one-off setup time "
                         "(default: every row the 13k-vertex map needs, i.e. the real cost)")
@@ -552,9 +555,7 @@ def bench_infer(args: argparse.Namespace) -> dict[str, Any]:
             fitter = _fresh_fitter(cfg, work)
             rec["model"] = (f"freshly initialised {cfg.name}-preset model (untrained; per-step cost as trained, "
                             "early stopping may end at other steps)")
-        threads = args.threads or cfg.train.num_threads
-        if threads:
-            torch.set_num_threads(int(threads))
+        configure_threads(args.threads)  # the package's policy (docs/threads.md); --threads overrides it
         rec["model_setup_seconds"] = time.perf_counter() - t0
         topology = "notoes_collapse10pc" if tiny else "anny-noeyes-notongue"
         if ckpt is None and cfg.data.topology == topology:  # the template's folder already holds such a body
