@@ -16,7 +16,9 @@
 # # 00 · Overview: implicit field supervision for non-rigid shape matching
 #
 # **Paper:** R. Sundararaman, G. Pai, M. Ovsjanikov, *Implicit Field Supervision for Robust Non-Rigid Shape
-# Matching*, ECCV 2022 (`shared/paper/ifmatch_eccv2022.tex`), §3 (method, Eqs. 1–10) and §4 (experiments).
+# Matching*, ECCV 2022, §3 (method, Eqs. 1–10) and §4 (experiments). `docs/method_notes.md` lists every
+# equation by its number, where it lives in `ifmatch` and which notebook teaches it, what the paper leaves open,
+# and how the authors' public code differs.
 #
 # This notebook is the map of the course. It shows, mostly with pictures, what problem the paper solves,
 # what data we use instead of SURREAL/SMPL, how the pieces of the method fit together, and why the problem
@@ -36,10 +38,11 @@
 #    nearest neighbour is far from the perfect map.
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, used by the tests): decimated anny topology `notoes_collapse10pc`
-#   (1,229 vertices), 4 + 2 bodies; about 40 s on 2 CPU cores, almost all of it rendering.
-# * **full** (default): the watertight 13,348-vertex `anny-noeyes-notongue` topology, 8 + 4 bodies; about
-#   5 minutes on a CPU (the geodesic rows of the error evaluation dominate). No GPU needed: nothing is trained.
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): decimated anny topology
+#   `notoes_collapse10pc` (1,229 vertices), 4 + 2 bodies; about 40 s on 2 CPU cores, almost all of it rendering.
+# * **full** (opt-in: `IFMATCH_MODE=full`): the watertight 13,348-vertex `anny-noeyes-notongue` topology, 8 + 4
+#   bodies; about 5 minutes on a CPU (the geodesic rows of the error evaluation dominate). No GPU needed:
+#   nothing is trained.
 #
 # ## What is simplified
 # * The training bodies come from the offline **anny** body model, not SURREAL/SMPL (same role: one shared
@@ -67,6 +70,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch.eval import baselines, geodesics, metrics
 from ifmatch import config, match, model
 from ifmatch.data import humans, io, sampling
@@ -74,6 +78,7 @@ from ifmatch.viz import plots, render
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 
 # %% [markdown]
 # The sizes of this notebook, in one place. The output folder is ignored by git; rerunning reuses nothing
@@ -346,9 +351,9 @@ plt.show()
 # |---|---|
 # | `00_overview` | this page: problem, data, method, map, metric, variants |
 # | `01_sdf_preprocessing` | normalisation, surface/volume samples, signed distances, template pairs, cache, variants |
-# | `02_siren_hypernetwork` | SIREN and the hypernetwork: one body's SDF, then many bodies from latent codes |
-# | `03` | the losses of Eqs. 1 and 5–7 and the SDR (RBF interpolation, Eqs. 2–4) |
-# | `04_training` | training: latents, the two hypernetworks and the energy of Eq. 8 |
+# | `02_siren_hypernetwork` | SIREN and the hypernetwork: one body's SDF (Eq. 7), then bodies from latent codes |
+# | `03_sdr_intuition` | the SDR: RBF interpolation of an SDF (Eqs. 2–3) and the clamped L_SDR (Eq. 4) |
+# | `04_training` | training: L_surf, L_smooth, L_vol (Eqs. 1, 5, 6), latents and the energy of Eq. 8 |
 # | `05_inference` | fitting unseen shapes (Eqs. 9–10), the map, and the outlier flag |
 # | `06_robustness` | the benchmark table, accuracy curves, noise and clutter sweeps |
 # | `07_ablations` | which component does what, and paper versus public code |

@@ -37,11 +37,11 @@
 # 7. Use the cache (`sampling.preprocess_cached`) and look at the benchmark variants (`corrupt`).
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`): topology `notoes_collapse10pc` (1,229 vertices), 2,000 surface and
-#   20,000 volume samples per shape; under a minute on 2 CPU cores.
-# * **full**: `anny-noeyes-notongue` (13,348 vertices) with the paper's 20,000 surface and 400,000 volume
-#   samples; 2–4 minutes on a CPU (signed distances of 400k points take about 1 s per shape; rendering and
-#   the slices take the rest).
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): topology `notoes_collapse10pc`
+#   (1,229 vertices), 2,000 surface and 20,000 volume samples per shape; under a minute on 2 CPU cores.
+# * **full** (opt-in: `IFMATCH_MODE=full`): `anny-noeyes-notongue` (13,348 vertices) with the paper's 20,000
+#   surface and 400,000 volume samples; 2–4 minutes on a CPU (signed distances of 400k points take about 1 s per
+#   shape; rendering and the slices take the rest).
 #
 # ## What is simplified (or changed) with respect to the paper
 # * Signed distances are **exact** (libigl, on watertight meshes) instead of DeepSDF's 100 virtual scans,
@@ -73,11 +73,13 @@ import numpy as np
 import trimesh
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch.data import corrupt, humans, io, sampling, sdf
 from ifmatch.viz import plots, render
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 
 # %% [markdown]
 # Sizes in one place: the sampling sizes are the library's own defaults for the mode

@@ -40,11 +40,12 @@
 # **Prerequisites:** notebook 00 (the data and the pipeline), basic PyTorch autograd.
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, used by the tests): decimated anny topology (1,229 vertices), a 3-64-64-64-1
-#   SIREN fitted for 500 steps, a 32-wide hypernetwork for 500 steps; about 40–60 s on 2 CPU cores.
-# * **full** (default): the 13,348-vertex watertight topology, the paper's 3-256×4-1 SIREN for 3,000 steps,
-#   a 64-wide hypernetwork for 3,000 steps, marching cubes at 128³; roughly 10–20 minutes on 2 CPU cores,
-#   about a minute on a GPU. No step needs a GPU.
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): decimated anny topology (1,229
+#   vertices), a 3-64-64-64-1 SIREN fitted for 500 steps, a 32-wide hypernetwork for 500 steps; about 40–60 s on
+#   2 CPU cores.
+# * **full** (opt-in: `IFMATCH_MODE=full`): the 13,348-vertex watertight topology, the paper's 3-256×4-1 SIREN
+#   for 3,000 steps, a 64-wide hypernetwork for 3,000 steps, marching cubes at 128³; roughly 10–20 minutes on 2
+#   CPU cores, about a minute on a GPU. No step needs a GPU.
 #
 # ## What is simplified
 # * One body (then two), not a data set: what generalises across shapes is notebook 04's business.
@@ -76,12 +77,14 @@ import numpy as np
 import torch
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch import config, losses, model, nets
 from ifmatch.data import humans, io, sampling, sdf
 from ifmatch.viz import plots, render
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 
 # %% [markdown]
 # Every size of the notebook lives in this one cell. The notebook owns its seeds; the output folder
@@ -100,7 +103,6 @@ S = dict(
 OUT = Path("../out/notebooks/02_siren_hypernetwork")
 OUT.mkdir(parents=True, exist_ok=True)
 torch.manual_seed(SEED)
-torch.set_num_threads(1 if QUICK else 2)   # one thread on a shared 2-core test machine
 print(S)
 
 # %% [markdown]
@@ -126,6 +128,13 @@ print(S)
 # To teach the forward pass we write it by hand in a few lines, record the pre-activations, and check it
 # against the library's `batched_mlp` (which evaluates a whole batch of *different* MLPs, one per shape,
 # with one `torch.baddbmm` per layer; here the batch has one MLP).
+#
+# The two forwards add the same products in a different order, so they agree only up to rounding, and a
+# network amplifies rounding as much as any other perturbation of its input: by its gain, which the gradient
+# $|\nabla_x f|$ printed below measures. For the PyTorch default init that gain is ~$10^7$, so in float32
+# (rounding ~$10^{-7}$) the two forwards may differ in the first digit; how much depends on the CPU and the
+# thread count. We therefore run this experiment in **float64** (rounding ~$10^{-16}$, so a difference of
+# ~$10^{-9}$ at most) and compare with a tolerance of $10^{-6}$: a wrong layer would be off by order 1.
 
 # %%
 def make_siren_params(layer_shapes, init, seed=0):
@@ -161,12 +170,12 @@ def siren_forward_with_stats(params, x, omega_0=30.0):
 
 # %%
 deep_shapes = nets.mlp_layer_shapes(3, 256, 6, 1)   # 3 -> 256, 6 x (256 -> 256), 256 -> 1: 8 linear layers
-x_probe = (torch.rand(1, 4096, 3) * 2 - 1).requires_grad_()
+x_probe = (torch.rand(1, 4096, 3, dtype=torch.float64) * 2 - 1).requires_grad_()   # float64: see above
 stats = {}
 for init in ("SIREN", "pytorch default", "too small"):
-    params = make_siren_params(deep_shapes, init, seed=SEED)
+    params = [(W.double(), b.double()) for W, b in make_siren_params(deep_shapes, init, seed=SEED)]
     out, pre_acts = siren_forward_with_stats(params, x_probe)
-    assert torch.allclose(out, nets.batched_mlp(params, x_probe), atol=1e-5)   # same as the library
+    assert torch.allclose(out, nets.batched_mlp(params, x_probe), rtol=0, atol=1e-6)   # same as the library
     grad = torch.autograd.grad(out.sum(), x_probe)[0].norm(dim=-1)
     stats[init] = dict(pre_std=[float(p.detach().std()) for p in pre_acts], last=pre_acts[-1].detach(),
                        out_std=float(out.std()), grad_median=float(grad.median()))

@@ -43,9 +43,10 @@
 # **Prerequisites:** notebook 00 (the pipeline); notebook 02 is not needed.
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, used by the tests): a few thousand samples per shape, two 300-step fits of a
-#   tiny MLP; about 40–60 s on 2 CPU cores.
-# * **full** (default): denser samples and 1,500-step fits; a few minutes on 2 CPU cores. No GPU needed.
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): a few thousand samples per
+#   shape, two 300-step fits of a tiny MLP; about 40–60 s on 2 CPU cores.
+# * **full** (opt-in: `IFMATCH_MODE=full`): denser samples and 1,500-step fits; a few minutes on 2 CPU cores. No
+#   GPU needed.
 #
 # ## What is simplified
 # * 2-D shapes with exact (circle) or numerically exact (ellipse) SDFs instead of bodies, so that every error
@@ -76,11 +77,13 @@ from IPython.display import display
 from scipy.spatial import cKDTree
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch import config, losses, sdr
 from ifmatch.data import sampling
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 
 # %% [markdown]
 # All sizes in one cell; the notebook owns its seeds. The sampling mimics `ifmatch.data.sampling`: most samples
@@ -100,7 +103,6 @@ OUT = Path("../out/notebooks/03_sdr_intuition")
 OUT.mkdir(parents=True, exist_ok=True)
 rng = np.random.default_rng(SEED)
 torch.manual_seed(SEED)
-torch.set_num_threads(1 if QUICK else 2)
 print(S, "K =", K, "eps0 =", EPS0)
 
 # %%

@@ -38,18 +38,20 @@
 # 5. interrupt and resume a run, and check that the resumed run is the run you would have had.
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, used by the tests): the `quick` preset (latent 16, widths 32) on 12
-#   decimated bodies (1,229 vertices), 400 optimiser steps; about a minute on 2 CPU cores. The model is
-#   tiny and undertrained: read the pictures for *what happens*, not for how good it gets.
-# * **full** (default): the `cpu` preset (latent 128, the sizes of the shipped model) on 48 bodies for 1,500
-#   steps, capped at 20 minutes; roughly 15–20 minutes on 2 CPU cores. The shipped model
-#   (`ifmatch/assets/model_cpu.pt`) is the same preset trained on 500 bodies for about 2 hours
-#   (`ifmatch train --preset cpu`). The paper trained ~12 h on a GPU.
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): the `quick` preset (latent 16,
+#   widths 32) on 12 decimated bodies (1,229 vertices), 400 optimiser steps; about a minute on 2 CPU cores. The
+#   model is tiny and undertrained: read the pictures for *what happens*, not for how good it gets.
+# * **full** (opt-in: `IFMATCH_MODE=full`): the `cpu` preset (latent 128, the sizes of the shipped model) on 48
+#   bodies for 1,500 steps, capped at 20 minutes; roughly 15–20 minutes on 2 CPU cores. The shipped model
+#   (`ifmatch/assets/model_cpu.pt`) is the same preset with the public code's loss weights, trained on 500
+#   bodies for 60 epochs (3,780 steps) in 28 min on the project's 2-core CPU machine with a second training on
+#   the other core (`ifmatch train --preset cpu --loss-weights upstream`; README, "The shipped model"). The
+#   paper trained ~12 h on a GPU.
 #
 # ## What is simplified
 # * A dozen bodies instead of the paper's thousands of SURREAL shapes, and minutes instead of 30 epochs.
-# * The coarse anny topology `notoes_collapse10pc` for training (calibration.md: at equal time it beat the
-#   full 13k-vertex mesh); the quick preset has no dropout.
+# * The coarse anny topology `notoes_collapse10pc` for training (`docs/calibration.md`: at equal time it beat
+#   the full 13k-vertex mesh); the quick preset has no dropout.
 # * The latent prior weight is our choice (`loss.latent = 1e-3`): the paper does not give one.
 #
 # ## Contents
@@ -76,13 +78,15 @@ import numpy as np
 import torch
 
 import ifmatch
-from ifmatch import config, errors, mode, model
+from ifmatch.threads import configure_threads
+from ifmatch import config, errors, losses, mode, model
 from ifmatch.data import humans, io
 from ifmatch.viz import plots, render
 from ifmatch import train as T
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 
 # %% [markdown]
 # ## 1. Data and configuration
@@ -99,7 +103,6 @@ STEPS = 400 if QUICK else 1500
 RESUME_STEPS = 40 if QUICK else 60  # the "2N" of section 7
 OUT = Path("../out/notebooks/04_training")
 OUT.mkdir(parents=True, exist_ok=True)
-torch.set_num_threads(1 if QUICK else 2)
 
 # %% [markdown]
 # `make_humans` writes the folder layout of `DEVELOPING.md`: a template (mean body, rest pose), the
@@ -153,6 +156,58 @@ shutil.rmtree(RUN, ignore_errors=True)
 summary = T.train(cfg, data, RUN, progress=False)
 print(f"{summary['steps']} steps in {summary['seconds']:.1f} s (stopped by: {summary['stopped']})")
 print(sorted(p.name for p in RUN.iterdir()))
+
+# %% [markdown]
+# ### The deformation terms: Eqs. 1, 5 and 6
+#
+# Notebook 02 taught $\mathcal{L}_\mathrm{SDF}$ (Eq. 7) and notebook 03 the SDR (Eqs. 2–4). The three other
+# terms of Eq. 8 look only at DeFieldNet's displacement $D_\omega$.
+#
+# **On-surface supervision (Eq. 1).** A template surface sample $\tilde t_i$ and its ground-truth image
+# $\tilde x_i$ on the training shape (same triangle, same barycentric coordinates) should meet:
+#
+# $$\mathcal{L}_\mathrm{surf} = \sum_{\tilde x_i \in \partial\mathcal{S}} \big\lVert \tilde x_i - \hat{\tilde x}_i
+#   \big\rVert_2, \qquad \hat{\tilde x}_i = \tilde t_i + D_\omega(\tilde t_i) \qquad (1)$$
+#
+# (`losses.surface_loss`; a mean rather than a sum, so that its weight does not depend on how many points a
+# step draws; `loss.surf_squared=true` is the public code's squared distance).
+#
+# **Smoothness (Eq. 5).** Neighbouring template points should move alike: the Jacobian of the displacement,
+# a $3 \times 3$ matrix per point of the template volume, should be small,
+#
+# $$\mathcal{L}_\mathrm{Smooth} = \sum_{t_i \in [\mathcal{T}]} \big\lVert \nabla D_\omega(t_i) \big\rVert_2
+#   \qquad (5)$$
+#
+# (`losses.jacobian` by three autograd passes, `losses.smoothness_loss` its Frobenius norm: zero for a
+# translation).
+#
+# **Volume preservation (Eq. 6).** A map that keeps volumes has a Jacobian of determinant 1:
+#
+# $$\mathcal{L}_\mathrm{vol} = \sum_{t_i \in [\mathcal{T}]} \big\lvert \det\big(\nabla D_\omega(t_i)\big) - 1
+#   \big\rvert \qquad (6)$$
+#
+# The map that moves the template is $t \mapsto t + D_\omega(t)$, whose Jacobian is $I + \nabla D_\omega$, so
+# `losses.volume_loss` takes the determinant of that by default (`loss.volume_form=deformation`: zero for the
+# identity and for any rigid motion). The public code takes the determinant of $\nabla D_\omega$ itself
+# (`loss.volume_form=displacement`), which charges 1 for the identity (`docs/method_notes.md`). Three fields
+# with known answers show the difference.
+
+# %%
+pts = (torch.rand(1, 256, 3, generator=torch.Generator().manual_seed(SEED)) * 2 - 1).requires_grad_()
+cos_a, sin_a = np.cos(0.3), np.sin(0.3)
+R = torch.tensor([[cos_a, 0.0, sin_a], [0.0, 1.0, 0.0], [-sin_a, 0.0, cos_a]], dtype=torch.float32)  # 0.3 rad about Y
+fields = {"translation": pts * 0 + torch.tensor([0.1, 0.0, 0.0]), "rotation": pts @ R.T - pts,
+          "scaling x1.1": 0.1 * pts}
+jac = {name: losses.jacobian(D, pts) for name, D in fields.items()}
+for name, j in jac.items():
+    print(f"{name:13s} L_smooth {float(losses.smoothness_loss(j)):.4f}   L_vol {float(losses.volume_loss(j)):.4f}"
+          f"   (public code's form: {float(losses.volume_loss(j, form='displacement')):.4f})")
+
+# %%
+assert float(losses.smoothness_loss(jac["translation"])) < 1e-6 and float(losses.volume_loss(jac["translation"])) < 1e-6
+assert abs(float(losses.smoothness_loss(jac["rotation"])) - 2 * np.sqrt(1 - cos_a)) < 1e-5   # |R - I|_F
+assert float(losses.volume_loss(jac["rotation"])) < 1e-5                                     # rigid: volume kept
+assert abs(float(losses.volume_loss(jac["scaling x1.1"])) - (1.1 ** 3 - 1)) < 1e-4            # det(1.1 I) - 1
 
 # %% [markdown]
 # ## 3. The loss terms over time

@@ -41,15 +41,15 @@
 # 5. use the per-point outlier flag on a cluttered cloud and measure its precision and recall.
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, used by the tests): a tiny model is trained here first (the `quick`
-#   preset, 12 decimated anny bodies, 300 steps, ~25 s), then every fit takes a second or two; about a
-#   minute in all on 2 CPU cores. **Its maps are poor** (the model saw 12 bodies for seconds): read the
-#   pictures for what each step does, not for accuracy.
-# * **full** (default): the shipped model `ifmatch/assets/model_cpu.pt` (the `cpu` preset with the public
-#   code's loss weights, chosen on a validation split, trained on 500 bodies in about 30-40 min on 2 cores; see
-#   notebook 04 and the README), on held-out bodies of its data seed; a few minutes. If
-#   the shipped model is missing, a `cpu`-preset model is trained here first (capped at 15 minutes) and the
-#   notebook says so.
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): a tiny model is trained here
+#   first (the `quick` preset, 12 decimated anny bodies, 300 steps, ~25 s), then every fit takes a second or
+#   two; about a minute in all on 2 CPU cores. **Its maps are poor** (the model saw 12 bodies for seconds): read
+#   the pictures for what each step does, not for accuracy.
+# * **full** (opt-in: `IFMATCH_MODE=full`): the shipped model `ifmatch/assets/model_cpu.pt` (the `cpu` preset
+#   with the public code's loss weights, chosen on a validation split, trained on 500 bodies in 28 min on 2
+#   cores; see notebook 04 and the README), on held-out bodies of its data seed; a few minutes. If the
+#   shipped model is missing, a `cpu`-preset model is trained here first (capped at 15 minutes) and the notebook
+#   says so.
 #
 # ## What is simplified
 # * Bodies and corruptions are synthetic (anny bodies, `ifmatch.data.corrupt` variants), so the ground truth is
@@ -83,6 +83,7 @@ import torch
 from scipy.spatial import cKDTree
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch.eval import baselines, geodesics, metrics
 from ifmatch import config, errors, infer, match, mode
 from ifmatch.data import corrupt, humans, io
@@ -91,6 +92,7 @@ from ifmatch import train as T
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 
 # %% [markdown]
 # ## 1. A trained model and unseen shapes
@@ -102,7 +104,6 @@ SEED = 0
 N_TEST = 2
 OUT = Path("../out/notebooks/05_inference")
 OUT.mkdir(parents=True, exist_ok=True)
-torch.set_num_threads(1 if QUICK else 2)
 
 
 def show(image, title=None, width=7, path=None):
@@ -166,12 +167,13 @@ print(f"test bodies {A.name}, {B.name}: {A.n_vertices} vertices ({cfg.data.topol
 print(cfg.infer)
 if TEST_DIR.name == "humans_train":
     assert not set(test_names) & set(state["train_names"]), "test bodies were not trained on"
-#
+
+# %% [markdown]
 # ## 2. Fitting an unseen mesh
 #
 # `Fitter.fit` normalises the input like the training shapes, picks a starting latent by **retrieval** (the
-# training latent whose deformed template is closest to the input in Chamfer distance; calibration showed
-# that starting from the mean code can end in far worse local minima), then runs
+# training latent whose deformed template is closest to the input in Chamfer distance; the calibration runs of
+# `docs/calibration.md` showed that starting from the mean code can end in far worse local minima), then runs
 #
 # * **stage 1 (Eq. 9)**: only the latent moves, under the SDF terms on samples of the input (for a mesh:
 #   surface points with normals and volume points with exact signed distances) plus $\mathcal{L}_\mathrm{SDR}$;
@@ -378,8 +380,8 @@ for k, e in err.items():
 
 # %% [markdown]
 # A sanity check of the metric itself: the true map scores zero. In full mode the shipped model must beat the
-# Euclidean baseline on the mesh pair (calibration.md: 2.2 against 14.9 on held-out anny bodies); the quick
-# model is not expected to.
+# Euclidean baseline on the mesh pair (a much simpler CPU prototype reached 2.2 against 14.9 on held-out anny
+# bodies, `docs/calibration.md`); the quick model is not expected to.
 
 # %%
 assert metrics.geodesic_error(gt_AB, gt_AB, G_B).mean_x100 == 0.0
@@ -471,7 +473,7 @@ if not QUICK:
 #   recall depend on how well the model fits bodies, and therefore on the model.
 #
 # In quick mode all of this ran on a model trained for seconds on 12 bodies: the machinery is real, the
-# accuracy is not. Run the notebook without `IFMATCH_MODE=quick` for the shipped model.
+# accuracy is not. Run the notebook with `IFMATCH_MODE=full` for the shipped model.
 #
 # ## Exercises
 # 1. Fit with `infer.init=mean` (`Matcher(CKPT, overrides=[...])`). How much worse is the Chamfer distance,

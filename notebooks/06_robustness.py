@@ -35,19 +35,19 @@
 # 4. tell a quick-mode smoke result from a paper-scale result.
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, CI): 8 training + 3 test bodies of the coarse `notoes_collapse10pc`
-#   topology, a tiny quick-preset model trained here for 60 steps (~20 s), 5 variants, ifmatch and Euclidean
-#   NN, sweeps at the supplementary's levels on 2,000-point clouds. About 2–3 minutes on 2 CPU cores.
-#   **The numbers are not meaningful**: the model has seen 60 steps of 8 bodies.
-# * **full** (default): the shipped cpu-preset model (`ifmatch.match.default_checkpoint()`), every variant of
-#   `ifmatch.data.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only) + the surface-only template model
-#   when its checkpoint is there. When the README's recipe has made the project's folders, full mode uses
-#   them: the 4 held-out bodies of `data/bench4` (the README's table: 10 variants x 4 bodies = 40 fits of
-#   ~15-30 s each, so ~20-40 min on 2 CPU cores with the surface-only model) and the sweeps of
-#   `ifmatch experiments sweeps` in `results/sweeps_cpu` (cached fits are reused: seconds; ~20 min if not
-#   there). Without them it makes 20 bodies here and sweeps 10 of them: **4–5 hours** on 2 CPU cores
-#   (minutes on a GPU). If the shipped model is not there, full mode falls back to a labelled stand-in
-#   trained here with the quick preset (a few minutes).
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): 8 training + 3 test bodies of
+#   the coarse `notoes_collapse10pc` topology, a tiny quick-preset model trained here for 60 steps (~20 s), 5
+#   variants, ifmatch and Euclidean NN, sweeps at the supplementary's levels on 2,000-point clouds. About 2–3
+#   minutes on 2 CPU cores. **The numbers are not meaningful**: the model has seen 60 steps of 8 bodies.
+# * **full** (opt-in: `IFMATCH_MODE=full`): the shipped cpu-preset model (`ifmatch.match.default_checkpoint()`),
+#   every variant of `ifmatch.data.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only) + the
+#   surface-only template model when its checkpoint is there. When the README's recipe has made the project's
+#   folders, full mode uses them: the 4 held-out bodies of `data/bench4` (the README's table: 10 variants x 4
+#   bodies = 40 fits of ~15-30 s each, so ~20-40 min on 2 CPU cores with the surface-only model) and the sweeps
+#   of `ifmatch experiments sweeps` in `results/sweeps_cpu` (cached fits are reused: seconds; ~20 min if not
+#   there). Without them it makes 20 bodies here and sweeps 10 of them: **4–5 hours** on 2 CPU cores (minutes on
+#   a GPU). If the shipped model is not there, full mode falls back to a labelled stand-in trained here with the
+#   quick preset (a few minutes).
 #
 # ## What is simplified
 # * Bodies are synthetic anny humans (shared topology = exact ground truth), not FAUST or SHREC'19, so
@@ -88,6 +88,7 @@ from IPython import get_ipython
 from IPython.display import Markdown, display
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch.eval import baselines, benchmark
 from ifmatch import config, errors, match, mode, train
 from ifmatch.data import corrupt, humans
@@ -96,6 +97,7 @@ from ifmatch.viz import plots
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 T_START = time.perf_counter()
 
 # %%

@@ -16,7 +16,7 @@
 # # 07 · Ablations: which component does what, and paper versus public code
 #
 # **Paper:** supplementary §4 "Ablation Studies" (its Table: mean geodesic error x 100 on SHREC'19 /
-# FAUST-remesh) and the paper-vs-code differences listed in `shared/notes/method.md`.
+# FAUST-remesh) and the paper-vs-code differences listed in `docs/method_notes.md`.
 #
 # | ablation | training objective | test objective | SHREC'19 | FAUST |
 # |---|---|---|---|---|
@@ -45,19 +45,23 @@
 # 4. look at the template reconstructed by each ablation (the supplementary's ablation figure).
 #
 # ## Runtime
-# * **quick** (`IFMATCH_MODE=quick`, CI): the seven paper ablations (five distinct trainings) with the quick
-#   preset and **40 training steps** each on 8 anny bodies, evaluated on 3 test bodies (re-meshed and noisy
-#   point clouds). About 3 minutes on 2 CPU cores. The models are far too small and too briefly trained for
-#   the numbers to mean anything; the notebook shows the machinery, and the ordering check says honestly
-#   how much of the paper's table such a run reproduces.
-# * **full** (default): every ablation, paper and fidelity (12 rows, 9 distinct trainings), with the `cpu`
-#   preset on the 500 bodies of `data/humans_cpu`, evaluated on `data/bench4` (4 held-out bodies, re-meshed
-#   and noisy point cloud), the folders the README's recipe makes. Each training is 3,780 steps, about 25 min
-#   alone on 2 CPU cores (40 min when two share the machine): about **4–6 h of training** plus ~3 min of
-#   fitting per row. `data_scripts/ablations_cpu.sh` runs the same study from the shell, one row per call,
-#   into `results/ablations_cpu`; this notebook reuses its finished trainings and cached fits (then it takes
-#   minutes), resumes killed ones, and trains the rest. `IFMATCH_ABLATIONS=ours,wo_surf,...` restricts it to
-#   a subset. Without those folders it makes its own data (20 test bodies; add ~20 min).
+# * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): the seven paper ablations
+#   (five distinct trainings) with the quick preset and **40 training steps** each on 8 anny bodies, evaluated
+#   on 3 test bodies (re-meshed and noisy point clouds). About 3 minutes on 2 CPU cores. The models are far too
+#   small and too briefly trained for the numbers to mean anything; the notebook shows the machinery, and the
+#   ordering check says honestly how much of the paper's table such a run reproduces.
+# * **full** (opt-in: `IFMATCH_MODE=full`): every ablation, paper and fidelity (12 rows, 9 distinct trainings),
+#   with the `cpu` preset on the 500 bodies of `data/humans_cpu`, evaluated on `data/bench4` (4 held-out bodies,
+#   re-meshed and noisy point cloud). Those trainings take about **4–6 h** on 2 CPU cores (3,780 steps each,
+#   about 25 min alone, 40 min when two share the machine), so full mode has two sources:
+#   - **the committed study** (what a fresh checkout has; about a minute): the table that
+#     `data_scripts/ablations_cpu.sh` wrote into `docs/results/ablations_cpu/`, every row of it, read back and
+#     checked against the paper's orderings; the template renders of section 7 need the trainings and are
+#     skipped;
+#   - **the study itself**, when the README's recipe has made `data/humans_cpu`, `data/bench4` and
+#     `results/ablations_cpu` (finished trainings and cached fits are reused: minutes; killed ones resume), or
+#     with `IFMATCH_ABLATIONS_TRAIN=1` (then it makes its own data, ~20 min more, and trains: hours).
+#     `IFMATCH_ABLATIONS=ours,wo_surf,...` restricts that run to a subset.
 #
 # ## What is simplified
 # * Synthetic anny bodies stand in for SHREC'19 and FAUST; the benchmark variants `remeshed` (a mesh) and
@@ -97,12 +101,14 @@ from IPython import get_ipython
 from IPython.display import Markdown, display
 
 import ifmatch
+from ifmatch.threads import configure_threads
 from ifmatch import config, mode
 from ifmatch.data import corrupt, humans, io
 from ifmatch.studies import experiments
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
+print("torch threads:", configure_threads())  # 1 unless IFMATCH_THREADS says otherwise: docs/threads.md
 T_START = time.perf_counter()
 
 # %% [markdown]
@@ -127,9 +133,16 @@ VARIANTS = list(experiments.DEFAULT_VARIANTS)
 # Full mode uses the project's folders when `data_scripts/ablations_cpu.sh` made them (same data, benchmark and
 # study folder, so its finished trainings and cached fits are reused); otherwise it makes its own below.
 DATA, BENCH, STUDY = OUT / "humans", OUT / "bench", OUT / "study"
-if not QUICK and Path("../data/humans_cpu/split.json").is_file() and Path("../data/bench4/variants.json").is_file():
+PROJECT = not QUICK and all(Path(p).is_file() for p in ("../data/humans_cpu/split.json", "../data/bench4/variants.json"))
+if PROJECT:
     DATA, BENCH, STUDY = Path("../data/humans_cpu"), Path("../data/bench4"), Path("../results/ablations_cpu")
-print(f"preset {PRESET}, {len(NAMES)} ablations, variants {VARIANTS}, data {DATA}, study {STUDY}")
+# Full mode without the project's folders reads the committed study instead of training for hours (Runtime)
+TRAIN_HERE = QUICK or PROJECT or os.environ.get("IFMATCH_ABLATIONS_TRAIN") == "1"
+COMMITTED = Path("../docs/results/ablations_cpu")  # written by data_scripts/ablations_cpu.sh (cpu preset)
+if not TRAIN_HERE:
+    STUDY = COMMITTED
+print(f"preset {PRESET}, {len(NAMES)} ablations, variants {VARIANTS}, "
+      + (f"data {DATA}, study {STUDY}" if TRAIN_HERE else f"the committed study in {COMMITTED}"))
 
 # %% [markdown]
 # ## 2. The ablations as data
@@ -163,29 +176,42 @@ assert any({"ours", "te_wo_sdr", "wo_chamfer"} <= set(m) for m in groups.values(
 # benchmark variants of the test bodies.
 
 # %%
-if DATA == OUT / "humans":
+if TRAIN_HERE and DATA == OUT / "humans":
     humans.make_humans(DATA, N_TRAIN, N_TEST, seed=SEED, topology=CFG.data.topology, progress=False)
     corrupt.make_variants(DATA, BENCH, SEED, variants=VARIANTS)
-entries = [e for e in json.loads((BENCH / "variants.json").read_text())["entries"] if e["variant"] in VARIANTS]
-test_names = sorted({e["shape"] for e in entries})
-print(f"{len(entries)} benchmark shapes; test bodies {test_names}")
+if TRAIN_HERE:
+    entries = [e for e in json.loads((BENCH / "variants.json").read_text())["entries"] if e["variant"] in VARIANTS]
+    test_names = sorted({e["shape"] for e in entries})
+    print(f"{len(entries)} benchmark shapes; test bodies {test_names}")
+else:
+    print("the committed study was scored on data/bench4: 4 held-out bodies of data/humans_cpu, re-meshed and "
+          "noisy point cloud (README, Results)")
 
 # %% [markdown]
 # ## 4. Running the study
 # `run_ablations` trains each distinct configuration once (`OUT/<train_key>/last.pt`, with `done.json` once
 # finished), builds one `Matcher` per ablation with its test-time overrides, and evaluates all of them in one
-# `evaluate_benchmark` call (so the geodesic distances of each target are computed once).
+# `evaluate_benchmark` call (so the geodesic distances of each target are computed once). It writes
+# `ablations.md` and `ablations.json`; `experiments.read_ablation_table` reads the rows back, which is how full
+# mode shows the committed study without its trainings.
 
 # %%
 t0 = time.perf_counter()
-table = experiments.run_ablations(DATA, BENCH, STUDY, preset=PRESET, names=NAMES,
-                                  seed=SEED, extra_train_overrides=TRAIN_BUDGET, progress=False, variants=VARIANTS)
-print(f"study: {time.perf_counter() - t0:.0f} s")
-get_ipython().run_line_magic("matplotlib", "inline")  # train.train switched matplotlib to Agg: back inline
+if TRAIN_HERE:
+    table = experiments.run_ablations(DATA, BENCH, STUDY, preset=PRESET, names=NAMES, seed=SEED,
+                                      extra_train_overrides=TRAIN_BUDGET, progress=False, variants=VARIANTS)
+    get_ipython().run_line_magic("matplotlib", "inline")  # train.train switched matplotlib to Agg: back inline
+else:
+    table = experiments.read_ablation_table(COMMITTED)
+    NAMES = [r["name"] for r in table]
+    print("COMMITTED results (data_scripts/ablations_cpu.sh, cpu preset, 3,780 steps per training): read back, "
+          "not recomputed here")
+print(f"study: {time.perf_counter() - t0:.0f} s, {len(table)} rows")
 display(Markdown((STUDY / "ablations.md").read_text()))
 
 # %%
 assert [r["name"] for r in table] == NAMES
+assert QUICK or set(NAMES) == set(experiments.ABLATIONS) or os.environ.get("IFMATCH_ABLATIONS"), "every row"
 assert all(np.isfinite(r[f"err_{v}"]) for r in table for v in VARIANTS)
 assert len({r["train_key"] for r in table}) == len(groups)  # each distinct training once
 
@@ -259,11 +285,15 @@ assert n_all >= 5 or set(NAMES) < set(experiments.PAPER_ABLATIONS)  # every stat
 # happen. (The paper reports SDR giving a visibly smoother reconstruction.)
 
 # %%
-shape = io.load_mesh(DATA / "meshes" / f"{test_names[0]}.ply")
-fig, deformed = experiments.render_template_per_ablation(
-    STUDY, shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
-    path=OUT / "template_per_ablation.png", ncols=4, window_size=(220, 330) if QUICK else (300, 450))
-plt.show()
+deformed = {}
+if TRAIN_HERE:
+    shape = io.load_mesh(DATA / "meshes" / f"{test_names[0]}.ply")
+    fig, deformed = experiments.render_template_per_ablation(
+        STUDY, shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
+        path=OUT / "template_per_ablation.png", ncols=4, window_size=(220, 330) if QUICK else (300, 450))
+    plt.show()
+else:
+    print("skipped: the renders need the study's trainings (IFMATCH_ABLATIONS_TRAIN=1, or the README's recipe)")
 
 # %% [markdown]
 # A number to go with the picture: how far the deformed template's vertices lie from the input surface
@@ -273,12 +303,13 @@ plt.show()
 # %%
 from scipy.spatial import cKDTree
 
-scale = float(np.linalg.norm(shape.vertices - shape.vertices.mean(0), axis=1).max())
-tree = cKDTree(shape.vertices)
-fit_err = {n: float(tree.query(d)[0].mean() / scale) for n, d in deformed.items()}
-for n, e in sorted(fit_err.items(), key=lambda t: t[1]):
-    print(f"{experiments.ABLATIONS[n].label:22s} template -> shape distance {100 * e:5.2f} % of the radius")
-assert set(fit_err) == set(NAMES) and all(np.isfinite(list(fit_err.values())))
+if deformed:
+    scale = float(np.linalg.norm(shape.vertices - shape.vertices.mean(0), axis=1).max())
+    tree = cKDTree(shape.vertices)
+    fit_err = {n: float(tree.query(d)[0].mean() / scale) for n, d in deformed.items()}
+    for n, e in sorted(fit_err.items(), key=lambda t: t[1]):
+        print(f"{experiments.ABLATIONS[n].label:22s} template -> shape distance {100 * e:5.2f} % of the radius")
+    assert set(fit_err) == set(NAMES) and all(np.isfinite(list(fit_err.values())))
 print(f"notebook total: {time.perf_counter() - T_START:.0f} s ({'quick' if QUICK else 'full'} mode)")
 
 # %% [markdown]
