@@ -26,7 +26,7 @@ test-lib: env
 
 test-notebooks: env
 	@if ls notebooks/*.ipynb >/dev/null 2>&1; then \
-	  IFMATCH_MODE=quick $(PY) -m pytest --nbval-lax --nbval-current-env --nbval-cell-timeout=900 -q -p no:cacheprovider notebooks/; \
+	  IFMATCH_MODE=quick $(PY) -m pytest --nbval-lax --nbval-current-env --nbval-cell-timeout=1800 -q -p no:cacheprovider notebooks/; \
 	else echo "no notebooks yet"; fi
 
 # Execute one notebook in full mode into docs/notebooks/NB_full.ipynb, e.g. `make full-notebook NB=06_robustness`

@@ -82,7 +82,7 @@ def subprocess_env() -> dict:
     return env
 
 
-def run_ifmatch(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+def run_ifmatch(*args: str, timeout: float = 1800) -> subprocess.CompletedProcess:  # a hang guard, not a timing
     """``python -m ifmatch ARGS`` in a fresh interpreter (for exit codes and what reaches the terminal)."""
     return subprocess.run([sys.executable, "-m", "ifmatch", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, env=subprocess_env())

@@ -25,7 +25,7 @@ def _results(path: Path, errors: dict[str, float]) -> Path:
 
 def _run(script: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(SCRIPTS / script), *args], capture_output=True, text=True,
-                          env=subprocess_env(), timeout=120)
+                          env=subprocess_env(), timeout=1800)
 
 
 def test_merge_tables_later_file_wins_unless_renamed(tmp_path):

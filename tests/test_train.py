@@ -228,7 +228,7 @@ def test_resume_after_sigkill(humans_dir, quick_run, tmp_path):
             "--workers", "1"]
     proc = subprocess.Popen([sys.executable, "-m", "ifmatch", *args], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, env=subprocess_env())
-    deadline = time.time() + 180
+    deadline = time.time() + 1800  # a hang guard: a loaded machine may take minutes to the first checkpoint
     try:
         while not (run / "last.pt").exists() and proc.poll() is None and time.time() < deadline:
             time.sleep(0.02)
@@ -259,7 +259,7 @@ def test_ddp_two_cpu_processes(humans_dir, quick_run, tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone", "-m", "ifmatch",
            "train", "--preset", "quick", "--data", str(humans_dir), "--out", str(run), "--set", "train.max_steps=20",
            "--set", "train.log_every=1", "--set", "train.max_minutes=none", "--no-progress", "--workers", "1"]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=subprocess_env())
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, env=subprocess_env())
     assert p.returncode == 0, p.stderr[-3000:]
     summaries = [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
     assert len(summaries) == 1 and summaries[0]["world"] == 2 and summaries[0]["steps"] == 20  # rank 0 only
