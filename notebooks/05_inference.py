@@ -266,7 +266,8 @@ model, cfg_ck, _ = T.load_model(CKPT)
 K = 10 if QUICK else 50
 snapshots = {}
 for n in (0, K, 2 * K, 4 * K, 8 * K):
-    cfg_n = config.apply_overrides(cfg_ck, [f"infer.stage2_steps={n}", "infer.patience=0"])
+    # no wall-time cap: under load it could end one run early and break the prefix check below
+    cfg_n = config.apply_overrides(cfg_ck, [f"infer.stage2_steps={n}", "infer.patience=0", "infer.time_budget_s=none"])
     snapshots[n] = infer.Fitter(model, cfg_n, template).fit(S, seed=SEED)
 chamfer = {n: (f.history["stage2"][-1] if f.history["stage2"] else None) for n, f in snapshots.items()}
 print("Chamfer at the last step of each budget:", {n: None if c is None else round(c, 4) for n, c in chamfer.items()})

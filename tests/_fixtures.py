@@ -42,10 +42,11 @@ def humans_dir(tmp_path_factory) -> Path:
 
 
 def quick_cfg(*overrides: str):
-    """The quick preset with a test-sized budget (no wall-time cap, so a slow shared machine changes nothing)."""
+    """The quick preset with a test-sized budget (no wall-time cap on training nor on the fits, so a slow shared
+    machine changes nothing: the quick preset's 30 s per fit would cut fits short under load)."""
     from ifmatch.config import apply_overrides, get_preset
 
-    return apply_overrides(get_preset("quick"), ["train.max_minutes=none", *overrides])
+    return apply_overrides(get_preset("quick"), ["train.max_minutes=none", "infer.time_budget_s=none", *overrides])
 
 
 @pytest.fixture(scope="session")
