@@ -105,6 +105,7 @@ from ifmatch.threads import configure_threads
 from ifmatch import config, mode
 from ifmatch.data import corrupt, humans, io
 from ifmatch.studies import experiments
+from ifmatch.viz import plots
 
 print(ifmatch.mode.banner())
 QUICK = ifmatch.mode.is_quick()
@@ -292,8 +293,11 @@ if TRAIN_HERE:
         STUDY, shape, names=NAMES, preset=PRESET, seed=SEED, extra_train_overrides=TRAIN_BUDGET,
         path=OUT / "template_per_ablation.png", ncols=4, window_size=(220, 330) if QUICK else (300, 450))
     plt.show()
-else:
-    print("skipped: the renders need the study's trainings (IFMATCH_ABLATIONS_TRAIN=1, or the README's recipe)")
+else:  # the renders need the trainings; show the ones an earlier full run of this notebook made
+    print("the renders need the study's trainings (IFMATCH_ABLATIONS_TRAIN=1, or the README's recipe); below, the "
+          "figure of an earlier full run on the project's folders (11 rows: the det(grad D) training had not "
+          "finished)")
+    plots.show_image(plt.imread("../docs/figures/ablations_cpu_templates.png"), width=12)
 
 # %% [markdown]
 # A number to go with the picture: how far the deformed template's vertices lie from the input surface
