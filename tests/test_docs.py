@@ -1,5 +1,6 @@
 """The notes the code, the notebooks and the README cite are in the repository (``docs/``), cited by path."""
 
+import json
 import re
 import subprocess
 from pathlib import Path
@@ -27,9 +28,16 @@ def test_the_cited_notes_exist():
         assert (ROOT / "docs" / name).is_file(), name
 
 
+def _text(path: Path) -> str:
+    """What a reader reads: a notebook's cell sources (outputs of an executed copy may print machine paths)."""
+    if path.suffix == ".ipynb":
+        return "\n".join("".join(c["source"]) for c in json.loads(path.read_text())["cells"])
+    return path.read_text(errors="replace")
+
+
 @pytest.mark.parametrize("path", FILES, ids=[str(p.relative_to(ROOT)) for p in FILES])
 def test_citations_point_into_the_repository(path):
-    text = path.read_text(errors="replace")
+    text = _text(path)
     for bad in FORBIDDEN:
         assert bad not in text, f"{path.relative_to(ROOT)} cites something outside the repository: {bad!r}"
     for ref in REF.findall(text):
