@@ -45,8 +45,8 @@
 # ## Runtime
 # * **quick** (the default: `IFMATCH_MODE` unset or `quick`; what the tests run): a few thousand samples per
 #   shape, two 300-step fits of a tiny MLP; about 40–60 s on 2 CPU cores.
-# * **full** (opt-in: `IFMATCH_MODE=full`): denser samples and 1,500-step fits; a few minutes on 2 CPU cores. No
-#   GPU needed.
+# * **full** (opt-in: `IFMATCH_MODE=full`): denser samples and 1,500-step fits; about 1-2 min on 2 CPU cores (it
+#   used 1 min of CPU time, and took 9 min on the shared machine under a load average of 7-10). No GPU needed.
 #
 # ## What is simplified
 # * 2-D shapes with exact (circle) or numerically exact (ellipse) SDFs instead of bodies, so that every error

@@ -35,13 +35,13 @@ def test_unset_means_quick_for_notebooks_but_not_for_library_sizes(monkeypatch):
         explicitly_quick()
 
 
-def test_bad_mode_renders_as_one_line_in_ipython(capsys):
+def test_bad_mode_renders_as_one_line_in_ipython(capsys, monkeypatch):
     # IPython calls _render_traceback_ instead of printing a traceback: what a notebook cell shows
     from IPython.core.interactiveshell import InteractiveShell
 
+    monkeypatch.setenv("IFMATCH_MODE", "quik")  # restored after the test (the shell shares this process)
     shell = InteractiveShell.instance()
-    shell.run_cell("import os; os.environ['IFMATCH_MODE'] = 'quik'\nimport ifmatch.mode\nifmatch.mode.banner()")
-    shell.run_cell("del os.environ['IFMATCH_MODE']")
+    shell.run_cell("import ifmatch.mode\nifmatch.mode.banner()")
     shown = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
     assert shown == ["ModeError: IFMATCH_MODE must be 'quick' or 'full' (unset means quick), got 'quik'"], shown
 
