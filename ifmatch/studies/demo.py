@@ -1,7 +1,11 @@
 """``ifmatch demo``: the main job on built-in defaults (the README's first command).
 
-1. Makes two held-out anny bodies (seed 1000, full 13,348-vertex topology: not the training topology, and
-   not the training seed), and corrupts the source with a benchmark variant (default: noisy point cloud).
+1. Takes two held-out anny bodies (seed 1000, full 13,348-vertex topology: not the training topology, and
+   not the training seed) and corrupts the source with a benchmark variant (default: noisy point cloud). The
+   default pair ships with the package (``ifmatch/assets/demo_bodies.npz``, written by
+   :func:`write_demo_bodies` from :func:`ifmatch.data.humans.make_humans`), so the demo does not wait for
+   anny's one-off asset cache (minutes on a fresh clone); another ``--seed`` or ``--topology`` makes new
+   bodies with anny.
 2. Matches the corrupted source to the clean target with the shipped model (``ifmatch/assets/model_cpu.pt``)
    or ``--checkpoint``; without either it stops with a one-line error (it never trains a model: the shipped
    one is committed). Torch runs on one thread unless ``--threads`` / ``IFMATCH_THREADS`` say otherwise
@@ -14,22 +18,59 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..data import corrupt
+from ..data.cache import atomic_write
 from ..data.humans import make_humans
 from ..data.io import Shape, load_mesh, save_cloud, save_map
 from ..errors import InputError
 from ..eval import baselines, geodesics, metrics
 from ..match import Matcher, default_checkpoint
+from ..paths import ASSETS_DIR
 from ..viz.render import gallery_of_variants, render_pair_colour_transfer
 
+DEMO_SEED, DEMO_TOPOLOGY = 1000, "anny-noeyes-notongue"
+DEMO_BODIES = ASSETS_DIR / "demo_bodies.npz"
 
-def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy_cloud", seed: int = 1000,
-             topology: str = "anny-noeyes-notongue", n_eval: int = 1000) -> dict:
+
+def write_demo_bodies(path: Path = DEMO_BODIES, *, seed: int = DEMO_SEED, topology: str = DEMO_TOPOLOGY) -> Path:
+    """Make the demo's two held-out bodies with anny and store them (how ``assets/demo_bodies.npz`` was made).
+
+    The file holds ``names`` (2,), ``vertices`` (2, V, 3) float64 exactly as :func:`ifmatch.data.io.load_mesh`
+    reads the bodies that ``make_humans(out, n_train=1, n_test=2, seed=seed, topology=topology)`` writes,
+    ``faces`` (F, 3) int64 (shared: vertex index = ground truth), ``seed`` and ``topology``.
+    """
+    with tempfile.TemporaryDirectory(prefix="ifmatch-demo-") as tmp:
+        make_humans(Path(tmp), n_train=1, n_test=2, seed=seed, topology=topology, progress=True)
+        names = json.loads((Path(tmp) / "split.json").read_text())["test"]
+        meshes = [load_mesh(Path(tmp) / "meshes" / f"{n}.ply") for n in names]
+    arrays = dict(names=np.array(names), vertices=np.stack([m.vertices for m in meshes]), faces=meshes[0].faces,
+                  seed=np.array(seed), topology=np.array(topology))
+    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def _demo_pair(out: Path, seed: int, topology: str) -> tuple[list[str], Shape, Shape, str]:
+    """(names, source, target, where they came from): the shipped pair for the defaults, else new anny bodies."""
+    if (seed, topology) == (DEMO_SEED, DEMO_TOPOLOGY) and DEMO_BODIES.is_file():
+        with np.load(DEMO_BODIES) as z:
+            names = [str(n) for n in z["names"]]
+            shapes = [Shape(vertices=z["vertices"][i], faces=z["faces"], name=names[i]) for i in range(2)]
+        return names, shapes[0], shapes[1], f"shipped with the package ({DEMO_BODIES.name})"
+    bodies = out / "bodies"
+    if not (bodies / "split.json").exists():
+        make_humans(bodies, n_train=1, n_test=2, seed=seed, topology=topology, progress=True)
+    names = json.loads((bodies / "split.json").read_text())["test"]
+    shapes = [load_mesh(bodies / "meshes" / f"{n}.ply") for n in names[:2]]
+    return names[:2], shapes[0], shapes[1], f"made by anny in {bodies}"
+
+
+def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy_cloud", seed: int = DEMO_SEED,
+             topology: str = DEMO_TOPOLOGY, n_eval: int = 1000) -> dict:
     """Run the demo; returns the printed summary as a dict (also written to ``out/summary.json``).
 
     ``checkpoint`` None means the shipped model (:func:`ifmatch.match.default_checkpoint`, an
@@ -42,12 +83,7 @@ def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy
     else:
         label = f"checkpoint {checkpoint}"
     out.mkdir(parents=True, exist_ok=True)
-    bodies = out / "bodies"
-    if not (bodies / "split.json").exists():
-        make_humans(bodies, n_train=1, n_test=2, seed=seed, topology=topology, progress=True)
-    names = json.loads((bodies / "split.json").read_text())["test"]
-    src_clean = load_mesh(bodies / "meshes" / f"{names[0]}.ply")
-    tgt = load_mesh(bodies / "meshes" / f"{names[1]}.ply")
+    names, src_clean, tgt, origin = _demo_pair(out, seed, topology)
     v = corrupt.make_variant(variant, src_clean.vertices, src_clean.faces, seed)
     src = Shape(vertices=v.points, faces=v.faces, name=f"{names[0]}-{variant}")
     if v.faces is None:
@@ -79,6 +115,7 @@ def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy
     summary = {
         "model": label,
         "pair": [names[0], names[1]],
+        "bodies": origin,
         "variant": variant,
         "n_source_points": int(len(src.vertices)),
         "n_eval_points": int(len(pick)),
@@ -108,6 +145,7 @@ def _cli(args: argparse.Namespace) -> int:
         raise InputError(f"unknown variant {args.variant!r}; choose one of {sorted(corrupt.VARIANTS)}")
     s = run_demo(args.out, checkpoint=args.checkpoint, variant=args.variant, seed=args.seed, topology=args.topology)
     print(f"model: {s['model']}")
+    print(f"bodies: {s['bodies']}")
     print(f"pair: {s['pair'][0]} ({s['variant']}, {s['n_source_points']} points) -> {s['pair'][1]} (clean mesh)")
     for k, v in s["geodesic_error_x100"].items():
         print(f"mean geodesic error x100 ({s['n_eval_points']} source points), {k}: {v:.2f}")
