@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 
 from . import __version__
 from .errors import IfmatchError
+from .threads import configure_threads
 
 __all__ = ["COMMAND_MODULES", "ArgumentParser", "build_parser", "run", "main", "positive_int", "nonnegative_int",
            "int_list", "name_list", "preset_name", "device"]
@@ -56,6 +57,8 @@ class ArgumentParser(argparse.ArgumentParser):
 def _bare_parser(epilog: str | None = None) -> ArgumentParser:
     parser = ArgumentParser(prog="ifmatch", description=DESCRIPTION, epilog=epilog)
     parser.add_argument("--version", action="version", version=f"ifmatch {__version__}")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="torch threads (default: IFMATCH_THREADS, else 1; see docs/threads.md)")
     return parser
 
 
@@ -106,6 +109,7 @@ def run(build: Callable[[], argparse.ArgumentParser], argv: Sequence[str] | None
         parser.print_help()
         return 2
     try:
+        configure_threads(getattr(args, "threads", None))
         code = args.func(args)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

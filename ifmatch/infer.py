@@ -6,7 +6,7 @@ steps of :class:`Fitter`, which :meth:`Fitter.fit` runs in order (notebook 05 ru
 0. ``prepare``: normalise like the training shapes, seed the fit's random streams, list the rotations to try
    (a coarse yaw grid plus an upside-down flip for inputs that are not upright, else the identity).
 1. ``retrieve_starts``: the training latents whose deformed templates fit the input best by Chamfer
-   (``init="retrieval"``: calibration showed mean-latent starts can land in far worse local minima), or the
+   (``init="retrieval"``: docs/calibration.md showed mean-latent starts can land in far worse local minima), or the
    mean training latent (``init="mean"``), each at its best rotation.
 2. ``stage1``, MAP (Eq. 9, ``losses.map_energy``): only the latent moves, under the SDF terms on the input
    (a mesh: its surface samples with normals and volume samples with exact signed distances, plus L_SDR; a

@@ -42,10 +42,11 @@ def humans_dir(tmp_path_factory) -> Path:
 
 
 def quick_cfg(*overrides: str):
-    """The quick preset with a test-sized budget (no wall-time cap, so a slow shared machine changes nothing)."""
+    """The quick preset with a test-sized budget (no wall-time cap on training nor on the fits, so a slow shared
+    machine changes nothing: the quick preset's 30 s per fit would cut fits short under load)."""
     from ifmatch.config import apply_overrides, get_preset
 
-    return apply_overrides(get_preset("quick"), ["train.max_minutes=none", *overrides])
+    return apply_overrides(get_preset("quick"), ["train.max_minutes=none", "infer.time_budget_s=none", *overrides])
 
 
 @pytest.fixture(scope="session")
@@ -82,7 +83,7 @@ def subprocess_env() -> dict:
     return env
 
 
-def run_ifmatch(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+def run_ifmatch(*args: str, timeout: float = 1800) -> subprocess.CompletedProcess:  # a hang guard, not a timing
     """``python -m ifmatch ARGS`` in a fresh interpreter (for exit codes and what reaches the terminal)."""
     return subprocess.run([sys.executable, "-m", "ifmatch", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, env=subprocess_env())

@@ -50,7 +50,7 @@ from tqdm import tqdm
 from ifmatch import __version__
 from ifmatch.data.cache import CacheWarning, atomic_save_npz, cache_key, cached_npz, load_entry
 from ifmatch.errors import CacheError, IfmatchError, InputError
-from ifmatch.mode import is_quick
+from ifmatch.mode import explicitly_quick
 from ifmatch.paths import cache_dir
 from ifmatch.data.io import MESH_SUFFIXES, check_mesh, check_out_not_input, load_mesh
 from ifmatch.data.io import normalise as normalise_vertices
@@ -100,8 +100,9 @@ QUICK_SIZES = (2_000, 20_000)
 
 
 def default_sizes() -> tuple[int, int]:
-    """``(n_surface, n_volume)``: (20000, 400000) as in the paper, (2000, 20000) in quick mode."""
-    return QUICK_SIZES if is_quick() else FULL_SIZES
+    """``(n_surface, n_volume)``: (20000, 400000) as in the paper, (2000, 20000) with ``IFMATCH_MODE=quick``
+    (set, not merely unset: see :mod:`ifmatch.mode`)."""
+    return QUICK_SIZES if explicitly_quick() else FULL_SIZES
 
 
 def _count(n: Any, name: str) -> int:

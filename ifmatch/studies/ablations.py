@@ -108,7 +108,7 @@ ABLATIONS: dict[str, Ablation] = {
     "wo_chamfer": Ablation(
         "w/o Opt (Chamfer)", (), ("infer.stage2_steps=0",),
         "training as ours; test MAP only, no Chamfer refinement (Eq. 10)", 10.8, 5.0),
-    # -- paper vs public code (method.md): not in the paper's table ---------------------------------------
+    # -- paper vs public code (docs/method_notes.md): not in the paper's table --------------------------
     "sdr_kernel_linear": Ablation(
         "SDR kernel linear", ("loss.sdr_kernel=linear",), (),
         "public code's RBF phi(r) = r instead of the paper's multiquadric sqrt(eps0 + r^2)", kind="fidelity"),

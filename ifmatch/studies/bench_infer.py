@@ -23,6 +23,7 @@ from ..infer import Fitter
 from ..match import Matcher, dense_template_points, map_through_templates
 from ..model import IFMatchModel
 from ..paths import ASSETS_DIR
+from ..threads import configure_threads
 from .measure import loadavg, peak_rss_gb
 
 __all__ = ["INFER_TARGET_S", "GEODESIC_TARGET_S", "add_infer_arguments", "bench_infer"]
@@ -39,7 +40,8 @@ def add_infer_arguments(p: argparse.ArgumentParser) -> None:
                    help="preset of a fresh model and of the infer settings (default cpu)")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="trained checkpoint (default: ifmatch/assets/model_cpu.pt if present, else a fresh model)")
-    p.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: the preset's)")
+    p.add_argument("--threads", type=positive_int, default=None, 
+                   help="torch threads (default: IFMATCH_THREADS, else 1; docs/threads.md)")
     p.add_argument("--geodesic-sources", type=positive_int, default=None,
                    help="solve only this many distance rows and extrapolate the one-off setup time "
                         "(default: every row the 13k-vertex map needs, i.e. the real cost)")
@@ -79,9 +81,7 @@ def _setup(args: argparse.Namespace, work: Path, rec: dict[str, Any]):
         fitter = _fresh_fitter(cfg, work)
         rec["model"] = (f"freshly initialised {cfg.name}-preset model (untrained; per-step cost as trained, "
                         "early stopping may end at other steps)")
-    threads = args.threads or cfg.train.num_threads
-    if threads:
-        torch.set_num_threads(int(threads))
+    configure_threads(args.threads)  # the package's policy (docs/threads.md); --threads overrides it
     rec["model_setup_seconds"] = time.perf_counter() - t0
     topology = "notoes_collapse10pc" if tiny else "anny-noeyes-notongue"
     if ckpt is None and cfg.data.topology == topology:  # the template's folder already holds such a body
