@@ -46,7 +46,8 @@ def test_bad_mode_renders_as_one_line_in_ipython(capsys, monkeypatch):
     assert shown == ["ModeError: IFMATCH_MODE must be 'quick' or 'full' (unset means quick), got 'quik'"], shown
 
 
-@pytest.mark.parametrize("args", [["--version"], ["match", "a.ply", "b.ply", "--out", "m.txt"]])
+# --version and --help still answer under a bad mode (tests/test_cli.py); every command stops with one line
+@pytest.mark.parametrize("args", [["match", "a.ply", "b.ply", "--out", "m.txt"], ["data", "humans", "--out", "x"]])
 def test_bad_mode_is_one_line_on_every_command(args):
     env = {**subprocess_env(), "IFMATCH_MODE": "quik"}
     p = subprocess.run([sys.executable, "-m", "ifmatch", *args], capture_output=True, text=True, env=env,
