@@ -213,6 +213,7 @@ def evaluate_benchmark(
     baselines: Sequence[str] | None = None,
     n_bootstrap: int = 10_000,
     bootstrap_seed: int = 0,
+    eval_points: int | None = None,
 ) -> BenchmarkResults:
     """Run every method on the pairs of every variant and write the result files (module docstring).
 
@@ -258,6 +259,8 @@ def evaluate_benchmark(
         Compared against in the paired differences (default :func:`ifmatch.eval.tables.choose_baselines`).
     n_bootstrap, bootstrap_seed : int
         Resamples and seed of the bootstrap intervals.
+    eval_points : int, optional
+        Score each pair at a fixed random subset of its target's vertices (``--eval-points``; default all).
 
     Returns
     -------
@@ -275,7 +278,7 @@ def evaluate_benchmark(
     return run_plan(plan, methods, out_dir, progress=progress, mesh_only=mesh_only,
                     geodesic_method=geodesic_method, notes=notes, command=command, resume=resume,
                     run_meta={"pairs": pairs, "seed": int(seed)}, t_start=t_start, baselines=baselines,
-                    n_bootstrap=n_bootstrap, bootstrap_seed=bootstrap_seed)
+                    n_bootstrap=n_bootstrap, bootstrap_seed=bootstrap_seed, eval_points=eval_points)
 
 
 def evaluate_dataset(
@@ -296,6 +299,7 @@ def evaluate_dataset(
     baselines: Sequence[str] | None = None,
     n_bootstrap: int = 10_000,
     bootstrap_seed: int = 0,
+    eval_points: int | None = None,
 ) -> BenchmarkResults:
     """Like :func:`evaluate_benchmark` on a public data set in its usual layout
     (:func:`ifmatch.eval.dataset_plan.plan_dataset`: ``dataset``, ``root``, ``pairs``, ``split``)."""
@@ -306,7 +310,7 @@ def evaluate_dataset(
                     geodesic_method=geodesic_method, notes=notes, command=command, resume=resume,
                     run_meta={"pairs": pairs if pairs is not None else plan.meta["default_pairs"],
                               "seed": int(seed)}, t_start=t_start, baselines=baselines,
-                    n_bootstrap=n_bootstrap, bootstrap_seed=bootstrap_seed)
+                    n_bootstrap=n_bootstrap, bootstrap_seed=bootstrap_seed, eval_points=eval_points)
 
 
 @dataclass
@@ -319,7 +323,8 @@ class _Run:
 
 
 def _run_job(job: Job, truth: Truth, plan: Plan, inp: Inputs, methods: dict[str, Callable], sigs: dict[str, str],
-             store: RowStore, run: _Run, geodesics: dict, mesh_only: Sequence[str], geodesic_method: str) -> None:
+             store: RowStore, run: _Run, geodesics: dict, mesh_only: Sequence[str], geodesic_method: str,
+             eval_points: int | None = None) -> None:
     """Every method on one pair: a stored row when its key matches, else :func:`score_pair` (then stored)."""
     src = inp.shapes[job.src.key][0]
     tgt_clean = inp.clean[job.target]
@@ -340,7 +345,8 @@ def _run_job(job: Job, truth: Truth, plan: Plan, inp: Inputs, methods: dict[str,
         if hit is not None:
             row, curve = hit
         else:
-            row, curve = score_pair(name, fn, job, src, tgt, tgt_clean, truth, geo, kp_pair, mesh_only)
+            row, curve = score_pair(name, fn, job, src, tgt, tgt_clean, truth, geo, kp_pair, mesh_only,
+                                    eval_points=eval_points)
             if row["status"] == "ok":
                 store.put(job, name, key, row, curve)
         run.rows.append(row)
@@ -352,7 +358,8 @@ def _run_job(job: Job, truth: Truth, plan: Plan, inp: Inputs, methods: dict[str,
 
 
 def _run_jobs(plan: Plan, inp: Inputs, methods: dict[str, Callable], store: RowStore, run: _Run, *,
-              mesh_only: Sequence[str], geodesic_method: str, progress: bool) -> None:
+              mesh_only: Sequence[str], geodesic_method: str, progress: bool,
+              eval_points: int | None = None) -> None:
     """The jobs in plan order; a target's geodesic distances are released once its pairs are done."""
     sigs = {name: method_signature(fn) for name, fn in methods.items()}
     remaining = Counter(j.target for j in plan.jobs)
@@ -367,7 +374,8 @@ def _run_jobs(plan: Plan, inp: Inputs, methods: dict[str, Callable], store: RowS
                     row.update(status=SKIPPED, message=truth)
                     run.rows.append(row)
             else:
-                _run_job(job, truth, plan, inp, methods, sigs, store, run, geodesics, mesh_only, geodesic_method)
+                _run_job(job, truth, plan, inp, methods, sigs, store, run, geodesics, mesh_only, geodesic_method,
+                         eval_points)
             remaining[job.target] -= 1
             if remaining[job.target] == 0:
                 geodesics.pop(job.target, None)  # its pairs are done: release the cached rows
@@ -419,10 +427,13 @@ def run_plan(plan: Plan, methods: dict[str, Callable], out_dir: str | os.PathLik
              mesh_only: Sequence[str] = MESH_ONLY_METHODS, geodesic_method: str = "heat",
              notes: Sequence[str] = (), command: Sequence[str] | None = None, resume: bool = True,
              run_meta: dict | None = None, t_start: float | None = None, baselines: Sequence[str] | None = None,
-             n_bootstrap: int = 10_000, bootstrap_seed: int = 0) -> BenchmarkResults:
+             n_bootstrap: int = 10_000, bootstrap_seed: int = 0,
+             eval_points: int | None = None) -> BenchmarkResults:
     """Check ``out_dir`` and every input, run the plan's jobs (resuming stored rows), write the outputs.
 
-    See :func:`evaluate_benchmark` for the parameters; ``run_meta`` adds ``pairs`` and ``seed`` to the record.
+    See :func:`evaluate_benchmark` for the parameters; ``run_meta`` adds ``pairs`` and ``seed`` to the record;
+    ``eval_points``: score each pair at a fixed subset of its target's vertices
+    (:func:`ifmatch.eval.score.eval_vertex_subset`; default every point).
     """
     t_start = time.perf_counter() if t_start is None else t_start
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -432,13 +443,15 @@ def run_plan(plan: Plan, methods: dict[str, Callable], out_dir: str | os.PathLik
     choose_baselines(list(methods), stats_opts["baselines"])  # a bad name fails now, not after the run
     out = check_out_dir(out_dir, plan)
     inp = load_inputs(plan)
-    store = RowStore(out / "pairs", {"geodesic_method": geodesic_method, "keypoints": plan.keypoints},
-                     resume=resume)
+    protocol = {"geodesic_method": geodesic_method, "keypoints": plan.keypoints}
+    if eval_points is not None:  # only when set, so rows stored by a full-protocol run keep their keys
+        protocol["eval_points"] = int(eval_points)
+    store = RowStore(out / "pairs", protocol, resume=resume)
     run = _Run()
     interrupted = False
     try:
         _run_jobs(plan, inp, methods, store, run, mesh_only=mesh_only, geodesic_method=geodesic_method,
-                  progress=progress)
+                  progress=progress, eval_points=eval_points)
     except KeyboardInterrupt:
         interrupted = True
     inputs = {k: v for k, v in plan.meta.items() if k not in ("part_to_whole", "keypoints", "clean_meshes",
@@ -448,7 +461,7 @@ def run_plan(plan: Plan, methods: dict[str, Callable], out_dir: str | os.PathLik
         "methods": list(methods), "variants": list(plan.variants),
         **({"part_to_whole": plan.meta["part_to_whole"]} if plan.kind == "benchmark" else {}),
         "mesh_only": list(mesh_only), "keypoints": plan.keypoints, "geodesic_method": geodesic_method,
-        "n_jobs": len(plan.jobs), "clean_meshes": plan.meta["clean_meshes"],
+        "eval_points": eval_points, "n_jobs": len(plan.jobs), "clean_meshes": plan.meta["clean_meshes"],
         "machine": machine_info(), "started": started, "seconds_total": None,
         "notes": _notes(plan, notes, store, run, interrupted),
     }
@@ -569,7 +582,7 @@ def _cli(args: argparse.Namespace) -> int:
         baselines = [s.strip() for s in args.baselines.split(",") if s.strip()] if args.baselines else None
         res = run_plan(plan, methods, args.out, progress=not args.no_progress, notes=notes, resume=not args.fresh,
                        run_meta={"pairs": str(pairs) if isinstance(pairs, Path) else pairs, "seed": args.seed},
-                       baselines=baselines, n_bootstrap=args.bootstrap)
+                       baselines=baselines, n_bootstrap=args.bootstrap, eval_points=args.eval_points)
     except EvaluationInterrupted as exc:
         print(f"ifmatch: {exc}", file=sys.stderr)
         return 130
@@ -633,6 +646,11 @@ def add_cli(subparsers: Any) -> None:
     p.add_argument("--baselines", default="", metavar="A,B",
                    help="methods the others are compared with pair by pair (default: euclidean, zoomout, "
                    "surface_only among the methods)")
+    p.add_argument("--eval-points", type=_positive_int, default=None, metavar="N",
+                   help="score each pair at the source points whose true vertex lies in a fixed random subset "
+                        "of N vertices of the clean target (the same for every method and pair with that "
+                        "target): at most N geodesic rows per target instead of one per vertex (default: "
+                        "every point, the Princeton protocol)")
     p.add_argument("--bootstrap", type=_positive_int, default=10_000, metavar="N",
                    help="bootstrap resamples of the pairs for the 95%% intervals (default 10000, seed 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

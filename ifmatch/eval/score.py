@@ -11,6 +11,7 @@ import dataclasses
 import json
 import time
 import warnings
+import zlib
 from collections.abc import Mapping
 from typing import Any, Callable, Sequence
 
@@ -194,6 +195,34 @@ def job_keypoints(job: Job, plan: Plan, inp: Inputs) -> tuple[np.ndarray, np.nda
     return kp_src, kt[0]
 
 
+def eval_vertex_subset(target: str, n_vertices: int, eval_points: int | None) -> np.ndarray | None:
+    """The clean target vertices a pair is scored at: all (None) or a fixed random subset of ``eval_points``.
+
+    The subset depends only on the target's name and vertex count (seeded by a CRC of the name), so every
+    method, variant and pair with that target is scored at the same vertices, and the geodesic rows to solve
+    are at most ``eval_points`` per target (the full protocol solves one row per ground-truth vertex: about
+    80 s for a 13k-vertex body on a 2-core CPU). An unbiased estimate of the full protocol's mean.
+    """
+    if eval_points is None or eval_points >= n_vertices:
+        return None
+    rng = np.random.default_rng([zlib.crc32(target.encode()), int(n_vertices)])
+    return np.sort(rng.choice(n_vertices, size=int(eval_points), replace=False))
+
+
+def restrict_truth(truth: Truth, subset: np.ndarray | None) -> Truth:
+    """``truth`` scored only at source points whose true target vertex is in ``subset`` (others: no ground
+    truth, so they are left out and counted in ``n_no_gt``; None: ``truth`` unchanged)."""
+    if subset is None:
+        return truth
+    if truth.eval_src is not None:
+        keep = np.isin(truth.eval_tgt, subset)
+        return dataclasses.replace(truth, eval_src=truth.eval_src[keep], eval_tgt=truth.eval_tgt[keep])
+    if truth.src_gt is None:
+        raise InputError("restricting the scored vertices needs the source's ground truth")
+    gt = np.asarray(truth.src_gt)
+    return dataclasses.replace(truth, src_gt=np.where(np.isin(gt, subset), gt, -1))
+
+
 def n_evaluable_of(truth: Truth) -> int:
     """Source points (or template points) with ground truth."""
     if truth.eval_src is not None:
@@ -211,7 +240,8 @@ def _errors(p2p: np.ndarray, truth: Truth, tgt: Shape, tgt_clean: Shape, geo):
 
 def score_pair(name: str, fn: Callable, job: Job, src: Shape, tgt: Shape, tgt_clean: Shape, truth: Truth,
                geodesics: Callable[[], Any], kp_pair: tuple[np.ndarray, np.ndarray] | None = None,
-               mesh_only: Sequence[str] = MESH_ONLY_METHODS) -> tuple[dict, tuple | None]:
+               mesh_only: Sequence[str] = MESH_ONLY_METHODS,
+               eval_points: int | None = None) -> tuple[dict, tuple | None]:
     """Run one method on one pair and score it.
 
     Parameters
@@ -226,6 +256,9 @@ def score_pair(name: str, fn: Callable, job: Job, src: Shape, tgt: Shape, tgt_cl
     geodesics : callable returning the target's GeodesicDistances (made on first use, shared by a target's pairs)
     kp_pair : (source keypoints, target keypoints) or None
     mesh_only : method names not run ("*") when a shape is a point cloud
+    eval_points : int, optional
+        Score at the source points whose true vertex is in :func:`eval_vertex_subset` (default: all points,
+        the Princeton protocol). The outlier-flag counts always use every point.
 
     Returns
     -------
@@ -234,6 +267,8 @@ def score_pair(name: str, fn: Callable, job: Job, src: Shape, tgt: Shape, tgt_cl
         exception's first line in ``message``; the run goes on).
     curve : ((T,) int64 counts at :data:`CURVE_THRESHOLDS`, n points, sum of errors) or None
     """
+    full_truth = truth
+    truth = restrict_truth(truth, eval_vertex_subset(job.target, tgt_clean.n_vertices, eval_points))
     n_evaluable = n_evaluable_of(truth)
     row = new_row(job, name, src.n_vertices, n_evaluable)
     if is_mesh_only(name, fn, mesh_only) and (src.is_cloud or tgt.is_cloud):
@@ -265,9 +300,9 @@ def score_pair(name: str, fn: Callable, job: Job, src: Shape, tgt: Shape, tgt_cl
             row["keypoint_error"] = float(kerr[ok].mean())
             row["keypoint_error_x100"] = float(100 * kerr[ok].mean() / np.sqrt(geo.area))
         row["n_keypoints"] = int(ok.sum())
-    has_clutter = truth.src_gt is not None and bool((truth.src_gt < 0).any())
+    has_clutter = full_truth.src_gt is not None and bool((full_truth.src_gt < 0).any())
     if outlier is not None and has_clutter:
-        c = outlier_flag_counts(outlier, truth.src_gt)
+        c = outlier_flag_counts(outlier, full_truth.src_gt)
         p, r = precision_recall(c)
         row.update(outlier_tp=c["tp"], outlier_fp=c["fp"], outlier_fn=c["fn"], outlier_tn=c["tn"],
                    outlier_precision=p, outlier_recall=r)
