@@ -36,7 +36,8 @@ def main(argv=None) -> int:
     from ifmatch.data import corrupt, humans
     from ifmatch.eval.benchmark import evaluate_benchmark
     from ifmatch.data.io import atomic_write_bytes
-    from ifmatch.match import Matcher, default_checkpoint
+    from ifmatch.checkpoint import default_checkpoint
+    from ifmatch.match import Matcher
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--val", type=Path, default=Path("data/val4"), help="validation humans folder (made if missing)")

@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from . import train as training
+from .checkpoint import parse_device
 from .config import LOSS_WEIGHTS, apply_overrides, get_preset, loss_preset
 from .data.io import load_shape, save_map
 from .match import Matcher
@@ -87,6 +88,7 @@ def _cli_train(args: argparse.Namespace) -> int:
         cfg = replace(cfg, loss=loss_preset(args.loss_weights))
     cfg = apply_overrides(cfg, args.overrides)
     training.check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)  # before minutes of preprocessing
+    parse_device(args.device)  # before minutes of preprocessing too
     data = training.load_training_set(args.data, cfg, limit=args.limit, workers=args.workers,
                                       progress=not args.no_progress)
     summary = training.train(cfg, data, args.out, resume=args.resume, overwrite=args.overwrite,

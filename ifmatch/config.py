@@ -555,33 +555,28 @@ def to_dict(cfg: Config) -> dict[str, Any]:
 
 
 def from_dict(d: dict[str, Any]) -> Config:
-    """Rebuild a :class:`Config` from :func:`to_dict` output, strictly.
+    """Rebuild a :class:`Config` from :func:`to_dict` output.
 
-    Every section and every key must be present, nothing else may be; values must have the field's type
-    (an int is accepted for a float field, as JSON writes ``500.0`` as ``500`` in some tools).
+    A section or key missing from ``d`` takes its default (a config or checkpoint written before that field
+    existed: a new field's default must reproduce the behaviour from before it). Anything unknown is refused,
+    and values must have the field's type (an int is accepted for a float field, as JSON writes ``500.0`` as
+    ``500`` in some tools): one :class:`~ifmatch.errors.InputError` line naming the key.
     """
     if not isinstance(d, dict):
         raise InputError(f"a config must be a dict, got {type(d).__name__}")
-    expected = set(SECTIONS) | {"name"}
-    unknown = sorted(set(d) - expected)
-    missing = sorted(expected - set(d))
+    unknown = sorted(map(str, set(d) - set(SECTIONS) - {"name"}))
     if unknown:
         raise InputError(f"unknown config section(s) {unknown}")
-    if missing:
-        raise InputError(f"config is missing section(s) {missing}")
-    name = _check_value("name", d["name"], str)
+    name = _check_value("name", d.get("name", Config().name), str)
     built = {}
     for sec, cls in SECTIONS.items():
-        sub = d[sec]
+        sub = d.get(sec, {})
         if not isinstance(sub, dict):
             raise InputError(f"config section {sec!r} must be a dict, got {type(sub).__name__}")
         types = _field_types(cls)
-        unknown = sorted(set(sub) - set(types))
-        missing = sorted(set(types) - set(sub))
+        unknown = sorted(map(str, set(sub) - set(types)))
         if unknown:
             raise InputError(f"unknown config key(s) {[f'{sec}.{k}' for k in unknown]}")
-        if missing:
-            raise InputError(f"config is missing key(s) {[f'{sec}.{k}' for k in missing]}")
         built[sec] = cls(**{k: _check_value(f"{sec}.{k}", v, types[k]) for k, v in sub.items()})
     return Config(name=name, **built)
 
@@ -609,7 +604,7 @@ def save_config(path: str | os.PathLike, cfg: Config) -> Path:
 
 
 def load_config(path: str | os.PathLike) -> Config:
-    """Read a config written by :func:`save_config` (strict, see :func:`from_dict`)."""
+    """Read a config written by :func:`save_config` (see :func:`from_dict`: missing fields take defaults)."""
     path = Path(path)
     try:
         text = path.read_text()

@@ -15,3 +15,7 @@ class CheckpointError(IfmatchError):
 
 class CacheError(IfmatchError):
     """A cache entry that cannot be read back (it is then rebuilt, not trusted)."""
+
+
+class DivergenceError(IfmatchError):
+    """A training whose loss or weights became NaN/inf (it stops; no such checkpoint is written)."""

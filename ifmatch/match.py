@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .checkpoint import apply_inference_overrides, default_checkpoint, load_model, template_of
 from .data.io import Shape
 from .errors import InputError
 from .infer import Fitter, inference_config
@@ -79,24 +80,6 @@ def match_fits(src: Shape, tgt: Shape, fit_src, fit_tgt, *, outlier_threshold: f
 # ----------------------------------------------------------------------------------------------------------
 # the shipped model and a ready matcher
 # ----------------------------------------------------------------------------------------------------------
-def default_checkpoint() -> Path:
-    """The checkpoint that ships with the package (see README, "The shipped model")."""
-    from .paths import ASSETS_DIR
-
-    p = ASSETS_DIR / "model_cpu.pt"
-    if not p.exists():
-        raise InputError(f"no shipped model at {p}; pass --checkpoint (train one with `ifmatch train`)")
-    return p
-
-
-def template_of(state: dict) -> dict:
-    """The preprocessed template stored inside a checkpoint (``extra['template']``)."""
-    tpl = state.get("extra", {}).get("template")
-    if tpl is None:
-        raise InputError("checkpoint has no template stored with it (train it with `ifmatch train`)")
-    return {k: np.asarray(v) for k, v in tpl.items()}
-
-
 class Matcher:
     """Fits shapes with a checkpoint and maps pairs; fits are cached per shape.
 
@@ -106,11 +89,10 @@ class Matcher:
 
     def __init__(self, checkpoint: Path | None = None, *, overrides: list[str] | None = None,
                  cache_dir: Path | None = None, dense_subdiv: int | None = None):
-        from .train import load_model
-
         self.checkpoint = Path(checkpoint) if checkpoint else default_checkpoint()
         model, cfg, state = load_model(self.checkpoint)
-        cfg = inference_config(cfg, overrides or [])  # a step budget; a wall-clock cap only if asked for
+        # a step budget, a wall-clock cap only if asked for; overrides that act at test time only
+        cfg = apply_inference_overrides(inference_config(cfg), overrides or [])
         self.cfg = cfg
         template = template_of(state)
         self.template = template

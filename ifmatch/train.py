@@ -32,7 +32,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -40,23 +39,21 @@ import torch.distributed as dist
 from torch import nn
 from tqdm.auto import tqdm
 
-from . import __version__, losses, sdr
+from . import losses, sdr
+from .checkpoint import parse_device, read_checkpoint, restore_training_state, save_checkpoint
 from .config import config_hash, from_dict, save_config
 from .data.cache import atomic_write
 from .data.io import load_mesh
 from .data.sampling import preprocess_cached, preprocess_many
-from .errors import CheckpointError, InputError
+from .errors import CheckpointError, DivergenceError, InputError
 from .losses import loss_weights, total_loss
 from .model import IFMatchModel
 
 __all__ = ["ShapeSamples", "TrainingSet", "make_batch", "loss_weights", "StepLoss", "make_optimizer",
            "train_step", "step_indices", "train", "read_log", "load_training_set", "resume_key",
-           "check_out_dir", "steps_per_epoch", "epoch_permutation", "BUDGET_FIELDS",
-           "save_checkpoint", "read_checkpoint", "export_checkpoint", "describe_checkpoint", "load_model"]
+           "check_out_dir", "steps_per_epoch", "epoch_permutation", "BUDGET_FIELDS"]
 
 log = logging.getLogger(__name__)
-
-CHECKPOINT_FORMAT = 1
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -190,6 +187,8 @@ class StepLoss(nn.Module):
     def _interpolate(self, deformed: torch.Tensor, idx: torch.Tensor):
         """Eq. 2-3: the SDF of each batch shape at ``deformed`` (B, N, 3), from its K nearest volume samples."""
         L = self.cfg.loss
+        if not bool(torch.isfinite(deformed).all()):  # a diverged model: a NaN loss stops train(), not the k-d tree
+            return deformed[..., 0] * float("nan"), {}
         shapes = [self.data.shapes[int(i)] for i in idx]
         return sdr.interpolated_sdf(deformed, [s.volume_points for s in shapes], [s.volume_sdf for s in shapes],
                                     k=L.sdr_k, kind=L.sdr_kernel, eps0=L.sdr_eps0, knn=self.data.knn(),
@@ -247,104 +246,6 @@ class StepLoss(nn.Module):
         else:
             out["smooth"] = out["vol"] = zero
         return out
-
-
-# ----------------------------------------------------------------------------------------------------------
-# checkpoints
-# ----------------------------------------------------------------------------------------------------------
-def atomic_torch_save(obj: Any, path: Path) -> None:
-    """Write ``obj`` to ``path`` so that a kill at any moment leaves either the old file or the new one."""
-    from .data.cache import atomic_write
-
-    atomic_write(path, lambda fh: torch.save(obj, fh))
-
-
-TEMPLATE_KEYS = ("vertices", "faces", "surface_points", "surface_normals", "surface_face_ids",
-                 "surface_barycentric", "volume_points", "volume_sdf")
-
-
-def template_arrays(template: dict) -> dict:
-    """The parts of the preprocessed template that inference needs, stored inside every checkpoint."""
-    return {k: np.asarray(template[k]) for k in TEMPLATE_KEYS if k in template}
-
-
-def save_checkpoint(path: Path, model: nn.Module, optimizer, cfg, step: int, data: TrainingSet | None, extra=None) -> None:
-    from .config import config_hash, to_dict
-
-    extra = dict(extra or {})
-    if data is not None:
-        extra.setdefault("template", template_arrays(data.template))
-
-    state = {
-        "format": CHECKPOINT_FORMAT,
-        "ifmatch_version": __version__,
-        "config": to_dict(cfg),
-        "config_hash": config_hash(cfg),
-        "n_shapes": model.latents.num_embeddings,
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict() if optimizer is not None else None,
-        "step": step,
-        "train_names": data.names if data is not None else None,
-        "data_fingerprint": data.fingerprint() if data is not None else None,
-        "extra": extra,
-    }
-    atomic_torch_save(state, path)
-
-
-def read_checkpoint(path: Path) -> dict:
-    """Load a checkpoint dict, with clear errors for missing, corrupt, foreign or other-version files."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many kinds for truncated files
-        raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(exc).__name__})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "config" not in state:
-        raise CheckpointError(f"{path} is not an ifmatch checkpoint (format {CHECKPOINT_FORMAT})")
-    ver = state.get("ifmatch_version")
-    if ver != __version__:
-        raise CheckpointError(f"{path} was written by ifmatch {ver}, this is {__version__}; retrain or use that version")
-    return state
-
-
-def export_checkpoint(src: Path, dst: Path, *, provenance: dict | None = None) -> Path:
-    """Write a shippable copy of a training checkpoint: no optimizer state, plus a provenance record.
-
-    ``provenance`` (command, seed, wall time, machine, ...) is stored under ``extra['provenance']`` and shown
-    by ``describe_checkpoint``. The copy loads with :func:`load_model` like the original.
-    """
-    state = read_checkpoint(src)
-    state["optimizer"] = None
-    state["extra"] = dict(state.get("extra", {}))
-    state["extra"]["provenance"] = dict(provenance or {})
-    state["extra"]["provenance"].setdefault("exported_from_step", int(state["step"]))
-    atomic_torch_save(state, Path(dst))
-    return Path(dst)
-
-
-def describe_checkpoint(path: Path) -> dict:
-    """Step, config name, parameter count and provenance of a checkpoint (for READMEs and `--help`)."""
-    state = read_checkpoint(path)
-    n = sum(int(v.numel()) for v in state["model"].values())
-    return {"step": int(state["step"]), "config": state["config"].get("name"), "parameters": n,
-            "n_training_shapes": int(state["n_shapes"]), "provenance": state.get("extra", {}).get("provenance", {})}
-
-
-def load_model(path: Path, *, device: str = "cpu"):
-    """Rebuild the model of a checkpoint. Returns ``(model, cfg, state)``; the model is in eval mode."""
-    from .config import from_dict
-    from .model import IFMatchModel
-
-    state = read_checkpoint(path)
-    cfg = from_dict(state["config"])
-    model = IFMatchModel(cfg.model, state["n_shapes"])
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: weights do not fit the config stored with them ({str(exc).splitlines()[0]})") from None
-    model.to(device).eval()
-    return model, cfg, state
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -463,10 +364,9 @@ def _resume_from(ckpt: Path, cfg, data: TrainingSet, model: nn.Module, optimizer
                               f"(see {ckpt.parent / 'config.json'})")
     if state.get("data_fingerprint") != data.fingerprint():
         raise CheckpointError(f"{ckpt} was trained on other data; resume needs the same training set")
-    model.load_state_dict(state["model"])
-    optimizer.load_state_dict(state["optimizer"])
-    log.info("resumed from %s at step %d", ckpt, int(state["step"]))
-    return int(state["step"])
+    step = restore_training_state(ckpt, state, model, optimizer)
+    log.info("resumed from %s at step %d", ckpt, step)
+    return step
 
 
 def _start_out_dir(out_dir: Path, cfg, step: int) -> None:
@@ -491,6 +391,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
     """
     out_dir = Path(out_dir)
     check_out_dir(out_dir, resume=resume, overwrite=overwrite)
+    device = parse_device(device)
     started_dist = _maybe_init_distributed()
     rank, world = _dist_info()
     T = cfg.train
@@ -528,6 +429,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         idx = step_indices(T.seed, step, len(data), T.batch_size, rank, world)
         batch = make_batch(data, idx, cfg, np.random.default_rng([T.seed, step, rank]))
         total, terms = train_step(model, step_loss, optimizer, {k: v.to(device) for k, v in batch.items()})
+        _stop_if_diverged(step + 1, total, terms, ckpt)
         step += 1
         last_terms = {k: float(v.detach()) for k, v in terms.items()}
         last_terms["total"] = float(total.detach())
@@ -553,6 +455,17 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         dist.destroy_process_group()
     return {"steps": step, "seconds": time.time() - t0, "stopped": stopped, "last": last_terms, "rank": rank,
             "world": world}
+
+
+def _stop_if_diverged(step: int, total: torch.Tensor, terms: dict[str, torch.Tensor], ckpt: Path) -> None:
+    """One DivergenceError line naming ``step`` when its loss is NaN/inf (nothing of that step is saved)."""
+    if bool(torch.isfinite(total)):
+        return
+    bad = [k for k, v in terms.items() if not bool(torch.isfinite(v))]
+    kept = f"{ckpt} (step {read_checkpoint(ckpt)['step']}) is kept" if ckpt.exists() else "no checkpoint was written"
+    raise DivergenceError(f"training diverged at step {step}: the loss is {float(total.detach())} (non-finite "
+                          f"terms: {', '.join(bad) or 'none'}); {kept}; lower train.lr / train.lr_latent or set "
+                          "train.grad_clip")
 
 
 def _truncate_log(path: Path, step: int) -> None:

@@ -79,7 +79,7 @@ import torch
 
 import ifmatch
 from ifmatch.threads import configure_threads
-from ifmatch import config, errors, losses, mode, model
+from ifmatch import checkpoint, config, errors, losses, mode, model
 from ifmatch.data import humans, io
 from ifmatch.viz import plots, render
 from ifmatch import train as T
@@ -304,7 +304,7 @@ plt.show()
 # constructor), so the comparison is init versus end of the same run.
 
 # %%
-trained, cfg_run, state = T.load_model(RUN / "last.pt")
+trained, cfg_run, state = checkpoint.load_model(RUN / "last.pt")
 torch.manual_seed(cfg_run.train.seed)
 init = model.IFMatchModel(cfg_run.model, len(data)).eval()
 tv = torch.as_tensor(np.asarray(data.template["vertices"], np.float32))
@@ -422,7 +422,7 @@ print(f"first call: {first['steps']} steps; after resume: {second['steps']} step
 # 2N steps of the uninterrupted run of section 2 (same seed and data, only a larger `max_steps`).
 
 # %%
-ck = T.read_checkpoint(RES / "last.pt")
+ck = checkpoint.read_checkpoint(RES / "last.pt")
 rows_r = T.read_log(RES / "log.jsonl")
 steps_r = [r["step"] for r in rows_r]
 print(f"checkpoint step {ck['step']}, logged steps {steps_r}")

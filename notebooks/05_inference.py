@@ -86,7 +86,7 @@ from scipy.spatial import cKDTree
 import ifmatch
 from ifmatch.threads import configure_threads
 from ifmatch.eval import baselines, geodesics, metrics
-from ifmatch import config, errors, infer, match, mode
+from ifmatch import checkpoint, config, errors, infer, match, mode
 from ifmatch.data import corrupt, humans, io
 from ifmatch.viz import plots, render
 from ifmatch import train as T
@@ -113,7 +113,7 @@ def show(image, title=None, width=7, path=None):
 
 # %% [markdown]
 # **Which model.** In quick mode we train a tiny `quick`-preset model right here. In full mode we use the
-# shipped checkpoint (`match.default_checkpoint()`); if it is absent (a fresh checkout before the model is
+# shipped checkpoint (`checkpoint.default_checkpoint()`); if it is absent (a fresh checkout before the model is
 # released) we train a `cpu`-preset model instead, on fewer bodies and for at most 15 minutes, and say so.
 # The test bodies are always the **test split** of the model's data seed: bodies the model never saw.
 
@@ -135,7 +135,7 @@ if QUICK:
     LABEL = "quick model trained in this notebook (tiny, undertrained)"
 else:
     try:
-        CKPT, LABEL = match.default_checkpoint(), "shipped model"
+        CKPT, LABEL = checkpoint.default_checkpoint(), "shipped model"
     except errors.InputError as exc:
         print(f"NOTE: {exc}\nNOTE: training a cpu-preset model here instead (numbers are not the shipped model's).")
         CKPT, TEST_DIR = train_here("cpu", 48, ["train.max_minutes=15"])
@@ -156,8 +156,8 @@ print(f"checkpoint: {CKPT} ({LABEL})")
 shutil.rmtree(OUT / "fit_cache", ignore_errors=True)
 matcher = match.Matcher(CKPT, cache_dir=OUT / "fit_cache")
 cfg = matcher.cfg
-state = T.read_checkpoint(CKPT)
-template = match.template_of(state)  # the preprocessed template stored in the checkpoint (normalised frame)
+state = checkpoint.read_checkpoint(CKPT)
+template = checkpoint.template_of(state)  # the preprocessed template stored with the model (normalised frame)
 tfaces = np.asarray(template["faces"])
 if TEST_DIR is None:
     TEST_DIR = OUT / "humans_test"
@@ -264,7 +264,7 @@ show(np.concatenate([img_true, img_scan, img_fit], axis=1), f"body B, its depth 
 # template's own vertices (no denser map points), so each result can be drawn with the template's triangles.
 
 # %%
-model, _, _ = T.load_model(CKPT)
+model, _, _ = checkpoint.load_model(CKPT)
 K = 10 if QUICK else 50
 cfg_steps = config.apply_overrides(cfg, [f"infer.stage2_steps={8 * K + 1}", "infer.patience=0", "infer.n_restarts=1"])
 fitter = infer.Fitter(model, cfg_steps, template)

@@ -39,7 +39,7 @@
 #   the coarse `notoes_collapse10pc` topology, a tiny quick-preset model trained here for 60 steps (~20 s), 5
 #   variants, ifmatch and Euclidean NN, sweeps at the supplementary's levels on 2,000-point clouds. About 2–3
 #   minutes on 2 CPU cores. **The numbers are not meaningful**: the model has seen 60 steps of 8 bodies.
-# * **full** (opt-in: `IFMATCH_MODE=full`): the shipped cpu-preset model (`ifmatch.match.default_checkpoint()`),
+# * **full** (opt-in: `IFMATCH_MODE=full`): the shipped cpu-preset model (`ifmatch.checkpoint.default_checkpoint()`),
 #   every variant of `ifmatch.data.corrupt.VARIANTS`, ifmatch + Euclidean + ZoomOut (meshes only) + the
 #   surface-only template model when its checkpoint is there. When the README's recipe has made the project's
 #   folders, full mode uses them: the 4 held-out bodies of `data/bench4` (the README's table: 10 variants x 4
@@ -90,7 +90,7 @@ from IPython.display import Markdown, display
 import ifmatch
 from ifmatch.threads import configure_threads
 from ifmatch.eval import baselines, benchmark
-from ifmatch import config, errors, match, mode, train
+from ifmatch import checkpoint, config, errors, match, mode, train
 from ifmatch.data import corrupt, humans
 from ifmatch.studies import sweeps
 from ifmatch.viz import plots
@@ -135,7 +135,7 @@ print(f"{N_TEST} test bodies, variants {VARIANTS}, data {DATA}, benchmark {BENCH
 
 # %%
 try:
-    CKPT = None if QUICK else match.default_checkpoint()
+    CKPT = None if QUICK else checkpoint.default_checkpoint()
 except errors.InputError as exc:
     print(f"NOTE: {exc}\n      -> full mode falls back to a quick-preset stand-in trained here (labelled).")
     CKPT = None

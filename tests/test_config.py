@@ -124,14 +124,8 @@ def test_from_dict_is_strict():
     bad = json.loads(json.dumps(d)); bad["model"]["latent_dimm"] = 3
     with pytest.raises(InputError, match="model.latent_dimm"):
         from_dict(bad)
-    bad = json.loads(json.dumps(d)); del bad["loss"]["sdr"]
-    with pytest.raises(InputError, match="loss.sdr"):
-        from_dict(bad)
     bad = json.loads(json.dumps(d)); bad["extra"] = {}
     with pytest.raises(InputError, match="extra"):
-        from_dict(bad)
-    bad = json.loads(json.dumps(d)); del bad["infer"]
-    with pytest.raises(InputError, match="infer"):
         from_dict(bad)
     bad = json.loads(json.dumps(d)); bad["model"]["use_sdfnet"] = 1
     with pytest.raises(InputError, match="model.use_sdfnet"):
@@ -145,6 +139,19 @@ def test_from_dict_is_strict():
     ok = json.loads(json.dumps(d)); ok["loss"]["surf"] = 500  # an int for a float field is fine
     c = from_dict(ok)
     assert c.loss.surf == 500.0 and isinstance(c.loss.surf, float)
+
+
+def test_from_dict_fills_missing_fields_with_defaults():
+    """A config (or checkpoint) written before a field existed loads with that field's default."""
+    d = to_dict(get_preset("quick"))
+    old = json.loads(json.dumps(d)); del old["loss"]["sdr"]; del old["model"]["test_time_dropout"]
+    c = from_dict(old)
+    assert c.loss.sdr == LossConfig().sdr and c.model.test_time_dropout is ModelConfig().test_time_dropout
+    assert c.loss.surf == get_preset("quick").loss.surf  # the fields that are there are kept
+    old = json.loads(json.dumps(d)); del old["infer"]; del old["name"]
+    c = from_dict(old)
+    assert c.infer == InferConfig() and c.name == Config().name and c.model == get_preset("quick").model
+    assert from_dict({}) == Config()
 
 
 def test_hash_is_stable_and_sensitive():

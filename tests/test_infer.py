@@ -13,14 +13,13 @@ from scipy.spatial import cKDTree
 
 from _fixtures import humans_dir, quick_run, train_set  # noqa: F401
 from _synthetic import ellipsoid_mesh, ellipsoid_training_data, fake_mesh_samples, regression_config
+from ifmatch.checkpoint import load_model, template_of
 from ifmatch.config import PRESETS, apply_overrides, get_preset
 from ifmatch.data.corrupt import make_variant
 from ifmatch.data.io import Shape, load_shape
 from ifmatch.errors import InputError
 from ifmatch.infer import FitCache, FitResult, Fitter, inference_config, yaw_grid
-from ifmatch.match import template_of
 from ifmatch.model import IFMatchModel
-from ifmatch.train import load_model
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from ifmatch import cli
 from ifmatch.data.corrupt import make_variant
 from ifmatch.errors import InputError
 from ifmatch.data.io import Shape, load_map, load_shape, save_cloud, save_mesh
-from ifmatch.match import Matcher, dense_template_points, map_through_templates, template_of
+from ifmatch.match import Matcher, dense_template_points, map_through_templates
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -149,11 +149,6 @@ def test_matcher_beats_a_random_map_on_training_bodies(matcher, humans_dir, spli
         rand = np.mean([np.linalg.norm(b.vertices[rng.integers(0, len(b.vertices), len(a.vertices))]
                                        - b.vertices, axis=1).mean() for _ in range(5)])
         assert err < 0.5 * rand, (s, t, err, rand)
-
-
-def test_matcher_missing_template_in_checkpoint():
-    with pytest.raises(InputError, match="no template"):
-        template_of({"extra": {}})
 
 
 # ----------------------------------------------------------------------------------------------------------

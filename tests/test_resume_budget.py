@@ -3,6 +3,7 @@
 import pytest
 from _fixtures import humans_dir, quick_cfg, train_set  # noqa: F401
 
+from ifmatch import checkpoint as C
 from ifmatch import train as T
 from ifmatch.errors import CheckpointError
 
@@ -29,12 +30,12 @@ def test_export_drops_the_optimizer_and_loads(train_set, tmp_path):  # noqa: F81
 
     run = tmp_path / "run"
     T.train(quick_cfg("train.max_steps=3"), train_set, run, progress=False)
-    dst = T.export_checkpoint(run / "last.pt", tmp_path / "ship.pt", provenance={"command": "x", "seed": 0})
+    dst = C.export_checkpoint(run / "last.pt", tmp_path / "ship.pt", provenance={"command": "x", "seed": 0})
     assert dst.stat().st_size < (run / "last.pt").stat().st_size
-    info = T.describe_checkpoint(dst)
+    info = C.describe_checkpoint(dst)
     assert info["step"] == 3 and info["provenance"]["seed"] == 0 and info["provenance"]["exported_from_step"] == 3
-    m1, _, _ = T.load_model(run / "last.pt")
-    m2, _, _ = T.load_model(dst)
+    m1, _, _ = C.load_model(run / "last.pt")
+    m2, _, _ = C.load_model(dst)
     x = torch.rand(1, 5, 3)
     z = m1.latents.weight[:1]
     assert torch.equal(m1.deform(z, x), m2.deform(z, x))

@@ -17,7 +17,8 @@ import torch
 
 from _fixtures import QUICK_STEPS, humans_dir, quick_cfg, quick_run, subprocess_env, train_set  # noqa: F401
 from _synthetic import ellipsoid_training_data, regression_config
-from ifmatch import __version__, cli
+from ifmatch import checkpoint as C
+from ifmatch import cli
 from ifmatch import train as T
 from ifmatch.errors import CheckpointError, InputError
 from ifmatch.model import IFMatchModel
@@ -153,48 +154,8 @@ def test_step_indices_cover_each_epoch_and_split_across_processes():
 
 
 # ----------------------------------------------------------------------------------------------------------
-# checkpoints
+# resume
 # ----------------------------------------------------------------------------------------------------------
-def _tiny_model(cfg, n):
-    torch.manual_seed(3)
-    return IFMatchModel(cfg.model, n)
-
-
-def test_checkpoint_atomic_when_save_crashes(quick_run, train_set, tmp_path, monkeypatch):
-    ckpt = tmp_path / "last.pt"
-    shutil.copy(quick_run["ckpt"], ckpt)
-    before = ckpt.read_bytes()
-    cfg = quick_run["cfg"]
-
-    def crashing_save(obj, fh, *a, **k):
-        fh.write(b"half a checkpoint")
-        raise OSError("disk full (simulated)")
-
-    monkeypatch.setattr(torch, "save", crashing_save)
-    with pytest.raises(OSError, match="simulated"):
-        T.save_checkpoint(ckpt, _tiny_model(cfg, len(train_set)), None, cfg, 1, train_set)
-    assert ckpt.read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt"]
-
-
-def test_checkpoint_roundtrip_and_config_beside_it(quick_run, train_set, tmp_path):
-    assert json.loads((quick_run["dir"] / "config.json").read_text())["train"]["max_steps"] == QUICK_STEPS
-    cfg = quick_run["cfg"]
-    model = _tiny_model(cfg, len(train_set)).eval()
-    T.save_checkpoint(tmp_path / "m.pt", model, None, cfg, 7, train_set)
-    loaded, cfg2, state = T.load_model(tmp_path / "m.pt")
-    assert cfg2 == cfg and state["step"] == 7 and state["train_names"] == train_set.names
-    assert not loaded.training
-    np.testing.assert_array_equal(state["extra"]["template"]["faces"], train_set.template["faces"])
-    g = torch.Generator().manual_seed(0)
-    x = torch.rand(2, 50, 3, generator=g) * 2 - 1
-    z = model.latents.weight[:2].detach()
-    with torch.no_grad():
-        assert torch.equal(loaded.sdf(z, x), model.sdf(z, x))
-        assert torch.equal(loaded.deform(z, x), model.deform(z, x))
-        assert torch.equal(loaded.latents.weight, model.latents.weight)
-
-
 def test_resume_with_changed_config_or_data_fails(quick_run, train_set, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(quick_run["dir"], run)
@@ -218,36 +179,6 @@ def _pre(data, i):
             "volume_sdf": s.volume_sdf.numpy()}
 
 
-def test_checkpoint_of_other_version_fails_clearly(quick_run, tmp_path):
-    state = torch.load(quick_run["ckpt"], map_location="cpu", weights_only=False)
-    state["ifmatch_version"] = "0.0.0-other"
-    torch.save(state, tmp_path / "old.pt")
-    with pytest.raises(CheckpointError) as e:
-        T.load_model(tmp_path / "old.pt")
-    msg = str(e.value)
-    assert "0.0.0-other" in msg and __version__ in msg and "\n" not in msg
-
-
-@pytest.mark.parametrize("keep", [0.5, 0.02, 0.0])
-def test_truncated_checkpoint_is_a_checkpoint_error(quick_run, tmp_path, keep):
-    data = quick_run["ckpt"].read_bytes()
-    bad = tmp_path / "cut.pt"
-    bad.write_bytes(data[: int(len(data) * keep)])
-    with pytest.raises(CheckpointError, match="unreadable or corrupt|not an ifmatch"):
-        T.read_checkpoint(bad)
-    with pytest.raises(CheckpointError, match="not found"):
-        T.read_checkpoint(tmp_path / "missing.pt")
-
-
-def test_foreign_pickle_is_not_a_checkpoint(tmp_path):
-    torch.save({"model": {}}, tmp_path / "x.pt")
-    with pytest.raises(CheckpointError, match="not an ifmatch checkpoint"):
-        T.read_checkpoint(tmp_path / "x.pt")
-
-
-# ----------------------------------------------------------------------------------------------------------
-# resume
-# ----------------------------------------------------------------------------------------------------------
 class _Killed(Exception):
     pass
 
@@ -270,10 +201,10 @@ def test_resume_in_process_continues_exactly(quick_run, train_set, tmp_path, mon
     with pytest.raises(_Killed):
         T.train(cfg, train_set, run, progress=False)
     monkeypatch.setattr(T, "make_batch", real)
-    assert T.read_checkpoint(run / "last.pt")["step"] == 10
+    assert C.read_checkpoint(run / "last.pt")["step"] == 10
     assert _steps_of(T.read_log(run / "log.jsonl")) == list(range(1, 14))
     summary = T.train(cfg, train_set, run, resume=True, progress=False)
-    assert summary["steps"] == 20 and T.read_checkpoint(run / "last.pt")["step"] == 20
+    assert summary["steps"] == 20 and C.read_checkpoint(run / "last.pt")["step"] == 20
     rows = T.read_log(run / "log.jsonl")
     assert _steps_of(rows) == list(range(1, 21))
     # same config but max_steps / checkpoint_every, neither of which changes steps 1..20
@@ -288,7 +219,7 @@ def test_fresh_run_over_a_checkpoint_is_refused_and_keeps_it(train_set, tmp_path
         T.train(quick_cfg("train.max_steps=3"), train_set, run, progress=False)
     assert ((run / "last.pt").read_bytes(), (run / "log.jsonl").read_text()) == before
     summary = T.train(quick_cfg("train.max_steps=1"), train_set, run, overwrite=True, progress=False)
-    assert summary["steps"] == 1 and T.read_checkpoint(run / "last.pt")["step"] == 1
+    assert summary["steps"] == 1 and C.read_checkpoint(run / "last.pt")["step"] == 1
 
 
 def test_cli_refuses_a_fresh_run_over_a_checkpoint_before_preprocessing(tmp_path, monkeypatch, capsys):
@@ -326,10 +257,10 @@ def test_resume_after_sigkill(humans_dir, quick_run, tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == -signal.SIGKILL, f"training ended before the kill: {proc.stderr.read()[-2000:]}"
-    killed_at = T.read_checkpoint(run / "last.pt")["step"]
+    killed_at = C.read_checkpoint(run / "last.pt")["step"]
     assert killed_at in (10, 20, 30, 40, 50)
     assert cli.main([*args, "--resume"]) == 0
-    assert T.read_checkpoint(run / "last.pt")["step"] == 60
+    assert C.read_checkpoint(run / "last.pt")["step"] == 60
     rows = T.read_log(run / "log.jsonl")
     assert _steps_of(rows) == list(range(5, 61, 5))  # quick preset logs every 5 steps; no step twice
     # the uninterrupted session run (same seed and step budget; it logs every step and checkpoints at other
@@ -352,14 +283,14 @@ def test_ddp_two_cpu_processes(humans_dir, quick_run, tmp_path):
     summaries = [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
     assert len(summaries) == 1 and summaries[0]["world"] == 2 and summaries[0]["steps"] == 20  # rank 0 only
     assert sorted(x.name for x in run.iterdir()) == ["config.json", "last.pt", "log.jsonl", "loss_curves.png"]
-    assert T.read_checkpoint(run / "last.pt")["step"] == 20
+    assert C.read_checkpoint(run / "last.pt")["step"] == 20
     rows = T.read_log(run / "log.jsonl")
     assert _steps_of(rows) == list(range(1, 21))
     ddp = np.array([r["total"] for r in rows])
     single = np.array([r["total"] for r in quick_run["rows"][:20]])
     for curve in (ddp, single):
         assert np.isfinite(curve).all() and curve[-5:].mean() < 0.9 * curve[:5].mean()
-    model, _, _ = T.load_model(run / "last.pt")
+    model, _, _ = C.load_model(run / "last.pt")
     assert torch.isfinite(model.latents.weight).all()
 
 
@@ -385,7 +316,7 @@ def test_without_sdfnet(train_set, tmp_path):
     for r in rows:
         assert r["sdf_value"] == r["sdf_offsurface"] == r["sdf_normal"] == r["sdf_eikonal"] == 0.0
         assert r["surf"] > 0 and r["sdr"] > 0 and np.isfinite(r["total"])
-    model, cfg, _ = T.load_model(tmp_path / "last.pt")
+    model, cfg, _ = C.load_model(tmp_path / "last.pt")
     assert model.sdfnet is None and cfg.model.use_sdfnet is False
 
 
@@ -406,7 +337,7 @@ def test_displacement_volume_form(train_set, quick_run, tmp_path):
 def test_sine_deformation_network(train_set, tmp_path):
     rows = _short_run(train_set, tmp_path, "model.def_activation=sine")
     assert all(np.isfinite(r[k]) for r in rows for k in TERMS)
-    _, cfg, _ = T.load_model(tmp_path / "last.pt")
+    _, cfg, _ = C.load_model(tmp_path / "last.pt")
     assert cfg.model.def_activation == "sine"
 
 

@@ -24,13 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checkpoint import default_checkpoint
 from ..data import corrupt
 from ..data.cache import atomic_write
 from ..data.humans import make_humans
 from ..data.io import Shape, load_mesh, save_cloud, save_map
 from ..errors import InputError
 from ..eval import baselines, geodesics, metrics
-from ..match import Matcher, default_checkpoint
+from ..match import Matcher
 from ..paths import ASSETS_DIR
 from ..viz.render import gallery_of_variants, render_pair_colour_transfer
 
@@ -73,7 +74,7 @@ def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy
              topology: str = DEMO_TOPOLOGY, n_eval: int = 1000) -> dict:
     """Run the demo; returns the printed summary as a dict (also written to ``out/summary.json``).
 
-    ``checkpoint`` None means the shipped model (:func:`ifmatch.match.default_checkpoint`, an
+    ``checkpoint`` None means the shipped model (:func:`ifmatch.checkpoint.default_checkpoint`, an
     :class:`~ifmatch.errors.InputError` if the checkout lacks it).
     """
     out = Path(out)
