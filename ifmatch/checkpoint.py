@@ -48,7 +48,8 @@ from .model import IFMatchModel, count_parameters
 __all__ = [
     "CHECKPOINT_FORMAT", "CONVERT_HINT", "MIN_TEMPLATE_VERTICES", "TEST_TIME_MODEL_FIELDS", "Template",
     "atomic_torch_save", "save_checkpoint", "read_checkpoint", "export_checkpoint", "convert_checkpoint",
-    "describe_checkpoint", "load_model", "restore_training_state", "default_checkpoint", "template_of", "config_of", "state_digest", "parse_device",
+    "describe_checkpoint", "load_model", "restore_training_state", "default_checkpoint", "template_of",
+    "config_of", "state_digest", "parse_device",
     "apply_inference_overrides",
 ]
 
@@ -115,7 +116,8 @@ class Template:
             a = getattr(self, name)
             if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
                 got = "x".join(map(str, a.shape)) or "a scalar"
-                raise InputError(f"template {name} must have shape ({', '.join('N' if s is None else str(s) for s in shape)}), got {got}")
+                want_text = ", ".join("N" if s is None else str(s) for s in shape)
+                raise InputError(f"template {name} must have shape ({want_text}), got {got}")
 
         for name in ("vertices", "faces", "surface_points", "volume_points"):
             want(name, (None, 3))
@@ -206,7 +208,9 @@ def state_digest(state: Mapping[str, Any]) -> str:
             return [[f"{type(k).__name__}:{k}", walk(v, f"{path}/{k}")] for k, v in items]
         if isinstance(obj, (list, tuple)):
             return [type(obj).__name__, [walk(v, f"{path}/{i}") for i, v in enumerate(obj)]]
-        return [type(obj).__name__, obj]
+        if obj is None or isinstance(obj, (str, bool, int, float)):
+            return [type(obj).__name__, obj]
+        return [type(obj).__name__, repr(obj)]  # nothing ifmatch writes; a crafted file still gets a digest
 
     skeleton = walk({k: v for k, v in state.items() if k != "sha256"}, "")
     h.update(json.dumps(skeleton, sort_keys=False, allow_nan=True).encode())
@@ -453,15 +457,15 @@ def restore_training_state(path: Path, state: Mapping[str, Any], model: nn.Modul
     try:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(resume["optimizer"])
+        rng = resume.get("torch_rng")
+        if isinstance(rng, torch.Tensor):  # a converted format-1 file has none: dropout draws then differ
+            torch.set_rng_state(rng)
+        cuda_rng = resume.get("cuda_rng")
+        if cuda_rng and torch.cuda.is_available() and len(cuda_rng) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all(cuda_rng)
     except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as exc:
         msg = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise CheckpointError(f"{path}: its training state does not fit this run ({msg})") from None
-    rng = resume.get("torch_rng")
-    if isinstance(rng, torch.Tensor):  # format 1 stored none: dropout draws then differ from an unbroken run
-        torch.set_rng_state(rng)
-    cuda_rng = resume.get("cuda_rng")
-    if cuda_rng and torch.cuda.is_available() and len(cuda_rng) == torch.cuda.device_count():
-        torch.cuda.set_rng_state_all(cuda_rng)
     return int(state["step"])
 
 

@@ -389,7 +389,8 @@ def test_convert_an_old_checkpoint(small, tmp_path):
 def test_export_model_script_converts(small, tmp_path, capsys):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("export_model", Path(__file__).parents[1] / "data_scripts" / "export_model.py")
+    script = Path(__file__).parents[1] / "data_scripts" / "export_model.py"
+    spec = importlib.util.spec_from_file_location("export_model", script)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     old = _format1(small, tmp_path / "old.pt")
@@ -438,6 +439,13 @@ def test_an_exported_model_cannot_be_resumed(quick_run, train_set, tmp_path):  #
     assert _raw(run / "last.pt")["resume"] is None
     with pytest.raises(CheckpointError, match="no optimiser state"):
         T.train(quick_run["cfg"], train_set, run, resume=True, progress=False)
+    raw = _raw(quick_run["ckpt"])
+    for resume in ({**raw["resume"], "torch_rng": torch.zeros(7, dtype=torch.uint8)},
+                   {**raw["resume"], "optimizer": {"state": {}, "param_groups": []}}):
+        _write({**raw, "resume": resume}, run / "last.pt")
+        with pytest.raises(CheckpointError) as e:
+            T.train(quick_run["cfg"], train_set, run, resume=True, progress=False)
+        assert "does not fit this run" in _one_line(e.value)
 
 
 # ----------------------------------------------------------------------------------------------------------
