@@ -31,6 +31,8 @@ import hashlib
 import json
 import math
 import pickle
+import pickletools
+import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
@@ -312,15 +314,37 @@ def _torch_load(path: Path, *, weights_only: bool = True) -> tuple[Any, bool]:
         raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(exc).__name__})") from None
 
 
+# what the pickle of a format-1 checkpoint refers to: torch tensors, numpy arrays, an OrderedDict
+_FORMAT1_GLOBALS = ("torch", "torch._utils", "numpy", "numpy.core.multiarray", "numpy._core.multiarray",
+                    "collections", "_codecs")
+
+
+def _pickle_globals(path: Path) -> set[str] | None:
+    """The ``module name`` globals a pickled file refers to, read without unpickling (None if unreadable)."""
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as z:
+                data = z.read(next(n for n in z.namelist() if n.endswith("data.pkl")))
+        else:
+            data = Path(path).read_bytes()
+        return {str(arg) for op, arg, _ in pickletools.genops(data) if op.name in ("GLOBAL", "INST")}
+    except Exception:  # damaged beyond reading: the caller says so
+        return None
+
+
 def _safe_load(path: Path) -> Any:
     """The file's contents through a ``weights_only`` load; a file holding anything else is refused."""
     state, ok = _torch_load(path)
-    if not ok:
-        raise CheckpointError(
-            f"{path} holds Python objects besides tensors (a format-1 ifmatch checkpoint, or a pickle that "
-            f"could run code), so it was not loaded; if you trust where it came from, convert it once with: "
-            f"{CONVERT_HINT}")
-    return state
+    if ok:
+        return state
+    names = _pickle_globals(path)
+    if names and any(n.startswith("numpy") for n in names) and all(n.split(" ")[0] in _FORMAT1_GLOBALS for n in names):
+        raise CheckpointError(f"{path} is an old (format-1) ifmatch checkpoint, which pickles numpy arrays, so it "
+                              f"was not loaded; if you trust where it came from, convert it once with: {CONVERT_HINT}")
+    other = sorted(n for n in names or () if n.split(" ")[0] not in _FORMAT1_GLOBALS)
+    what = f"(e.g. {other[0].replace(' ', '.')})" if other else "(or is damaged)"
+    raise CheckpointError(f"{path} holds Python objects besides tensors {what}; it was not loaded, as loading "
+                          "it could run code: use checkpoints written by ifmatch")
 
 
 def _check_structure(state: Any, path: Path) -> None:

@@ -1,6 +1,6 @@
 """Tests for ifmatch.checkpoint: the safe format (weights_only, no code runs), checksums, the stored template,
 format numbers instead of package versions, conversion of old files, resume state, inference-only overrides,
-devices, divergence, the shipped model (it loads and fits a 200-point cloud) and a fuzz of the reader."""
+devices, divergence, the shipped model (it loads and fits a 200-point cloud) and crafted broken checkpoints."""
 
 from __future__ import annotations
 
@@ -323,12 +323,15 @@ def test_malicious_pickle_runs_nothing(small, tmp_path, train_set):  # noqa: F81
         for load in (C.read_checkpoint, C.load_model, C.describe_checkpoint, Matcher,
                      lambda p: build_methods(["euclidean", "surface_only"], surface_only_checkpoint=p),
                      lambda p: build_methods(["ifmatch"], checkpoint=p),
-                     lambda p: C.export_checkpoint(p, tmp_path / "exp.pt"),
-                     lambda p: C.convert_checkpoint(p, tmp_path / "conv.pt")):  # no --trust-pickle
-            with pytest.raises(IfmatchError) as e:
+                     lambda p: C.export_checkpoint(p, tmp_path / "exp.pt")):
+            with pytest.raises(CheckpointError) as e:
                 load(f)
-            assert "Python objects" in _one_line(e.value) or "--trust-pickle" in str(e.value), str(e.value)
-            assert not marker.exists()
+            # named as what it is, and no advice to unpickle it
+            assert "Python objects" in _one_line(e.value) and "open" in str(e.value), str(e.value)
+            assert "--trust-pickle" not in str(e.value) and not marker.exists()
+        with pytest.raises(InputError, match="--trust-pickle"):
+            C.convert_checkpoint(f, tmp_path / "conv.pt")  # without the flag nothing is unpickled
+        assert not marker.exists()
         run = tmp_path / f"run_{f.stem}"
         run.mkdir()
         shutil.copy(f, run / "last.pt")
@@ -591,25 +594,17 @@ def _rezip(entries: dict[str, bytes]) -> bytes:
 
 
 def _fuzz_cases(small) -> list[tuple[str, bytes | dict]]:
-    """Broken versions of the small checkpoint: (name, file bytes) or (name, state dict to write)."""
+    """Checkpoint-specific broken files: (name, file bytes) or (name, state dict to write). The generic
+    variants (truncations, random flips, garbage, other formats) run in tests/test_fuzz.py."""
     blob = small["bytes"]
-    n = len(blob)
     rng = np.random.default_rng(0)
-    cases: list[tuple[str, bytes | dict]] = []
-    for frac in (0.0, 0.001, 0.01, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99):
-        cases.append((f"truncate_{frac}", blob[: int(n * frac)]))
-    for keep in (1, 4, n - 1, n - 22, n - 100):
-        cases.append((f"truncate_to_{keep}", blob[:keep]))
-    for off in sorted(rng.integers(0, n, 24)):
-        b = bytearray(blob); b[int(off)] ^= 1 << int(rng.integers(0, 8)); cases.append((f"flip_{off}", bytes(b)))
+    cases: list[tuple[str, bytes | dict]] = [("cut_end_record", blob[:-22]), ("cut_half", blob[: len(blob) // 2])]
     raw = _raw(small["path"])
     w = raw["model"]["latents.weight"]
     for k in (0, 7, w.numel() * 4 - 1):  # inside the weights themselves
         b = bytearray(blob); b[_offset_of(blob, w) + k] ^= 0x80; cases.append((f"flip_weight_{k}", bytes(b)))
-    cases += [("empty", b""), ("garbage", rng.bytes(4096)), ("text", b"not a checkpoint\n" * 50),
-              ("zip_magic_only", b"PK\x03\x04" + bytes(60)), ("json", json.dumps(raw["config"]).encode()),
-              ("npy", _npy_bytes()), ("empty_zip", _rezip({})), ("appended_junk", blob + rng.bytes(512)),
-              ("doubled", blob + blob)]
+    cases += [("zip_magic_only", b"PK\x03\x04" + bytes(60)), ("empty_zip", _rezip({})),
+              ("appended_junk", blob + rng.bytes(512)), ("doubled", blob + blob)]
     entries = _zip_entries(blob)
     pkl = next(k for k in entries if k.endswith("data.pkl"))
     rec = max((k for k in entries if "/data/" in k), key=lambda k: len(entries[k]))
@@ -638,12 +633,6 @@ def _fuzz_cases(small) -> list[tuple[str, bytes | dict]]:
     return cases
 
 
-def _npy_bytes() -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, np.zeros((3, 3)))
-    return buf.getvalue()
-
-
 def _huge_numel(pkl: bytes, nbytes: int) -> bytes:
     """data.pkl with the largest storage's element count (a pickle BININT2 or BININT) set to 2**31 - 1."""
     numel = nbytes // 4  # float32
@@ -653,8 +642,9 @@ def _huge_numel(pkl: bytes, nbytes: int) -> bytes:
 
 
 def test_fuzz_the_checkpoint_reader(small, tmp_path):
+    """Each case ends in one CheckpointError line, or in the original model (never another one)."""
     cases = _fuzz_cases(small)
-    assert len(cases) >= 50
+    assert len(cases) >= 40
     ref = small["model"].state_dict()
     outcomes = {"refused": 0, "valid": 0}
     for i, (name, content) in enumerate(cases):
@@ -677,5 +667,5 @@ def test_fuzz_the_checkpoint_reader(small, tmp_path):
         sd = model.state_dict()
         assert sd.keys() == ref.keys() and all(torch.equal(sd[k], ref[k]) for k in ref), name
         outcomes["valid"] += 1
-    # the structural, NaN and truncation cases must all be refused; only some flips (zip padding, ids) load
-    assert outcomes["refused"] >= 45 and outcomes["valid"] >= 1, outcomes
+    # all but the re-zipped file and the two with trailing data are refused
+    assert outcomes["refused"] == len(cases) - 3 and outcomes["valid"] == 3, outcomes

@@ -1,8 +1,7 @@
 """Fuzzing every reader with broken files (tests/_fuzz.py): a one-line error or a valid result, nothing else.
 
 Each entry of :data:`READERS` is a reader, a valid file for it and what a valid result is. Adding a reader
-is one line here (the checkpoint reader being rewritten goes in as
-``Reader("checkpoint", ".pt", _good_checkpoint, load_checkpoint, _valid_checkpoint, (CheckpointError,))``).
+is one line here.
 """
 
 from __future__ import annotations
@@ -19,10 +18,13 @@ import pytest
 import trimesh
 from _fuzz import is_text, broken_variants
 
+from ifmatch import checkpoint
+from ifmatch.config import get_preset
 from ifmatch.data import io as ifio
 from ifmatch.data.cache import atomic_save_npz
 from ifmatch.data.sampling import SAMPLE_KEYS, load_preprocessed, preprocess_mesh
-from ifmatch.errors import CacheError, InputError
+from ifmatch.errors import CacheError, CheckpointError, InputError
+from ifmatch.model import IFMatchModel
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,28 @@ def _good_preprocessed(tmp: Path) -> bytes:
     return p.read_bytes()
 
 
+def _good_checkpoint(tmp: Path) -> bytes:
+    """A format-2 checkpoint: an untrained quick-preset model and a preprocessed 162-vertex sphere template."""
+    import torch
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    template = preprocess_mesh(m.vertices, m.faces, n_surface=64, n_volume=128)
+    data = type("Data", (), {"template": template, "names": ["a", "b"], "fingerprint": lambda self: "f" * 16})()
+    torch.manual_seed(0)
+    p = tmp / "good.pt"
+    checkpoint.save_checkpoint(p, IFMatchModel(get_preset("quick").model, 2), None, get_preset("quick"), 1, data)
+    return p.read_bytes()
+
+
+def _valid_checkpoint(result: tuple) -> None:
+    import torch
+
+    model, cfg, state = result
+    assert state["format"] == checkpoint.CHECKPOINT_FORMAT and cfg == get_preset("quick")
+    assert all(bool(torch.isfinite(p).all()) for p in model.parameters())
+    assert isinstance(state["template"], checkpoint.Template) and len(state["template"].vertices) == 162
+
+
 def _valid_shape(s: ifio.Shape) -> None:
     assert s.vertices.ndim == 2 and s.vertices.shape[1] == 3 and len(s.vertices) > 0
     assert s.vertices.dtype == np.float64 and np.isfinite(s.vertices).all()
@@ -119,7 +143,7 @@ READERS = [
     Reader("map", ".txt", _saved(lambda p: ifio.save_map(p, np.arange(-1, 40)), ".txt"), ifio.load_map, _valid_map,
            counted=False),
     Reader("preprocessed", ".npz", _good_preprocessed, load_preprocessed, _valid_preprocessed, (CacheError,)),
-    # the checkpoint reader (engineer `checkpoint`) goes here: one Reader(...) line
+    Reader("checkpoint", ".pt", _good_checkpoint, checkpoint.load_model, _valid_checkpoint, (CheckpointError,)),
 ]
 MIN_CASES = 200
 
