@@ -79,12 +79,14 @@ class Template:
     faces : (F, 3) int64, indices into ``vertices``
     surface_points, surface_normals : (Ns, 3) float, samples on the faces and their unit normals
     surface_face_ids : (Ns,) int64, the face of each sample; surface_barycentric : (Ns, 3) float, its
-        barycentric coordinates (``surface_points`` equals them applied to the face's corners)
+        barycentric coordinates (from preprocessing: ``surface_points`` is them applied to the face's corners;
+        not checked, as synthetic training sets need not be so)
     volume_points : (Nv, 3) float; volume_sdf : (Nv,) float, signed distances at those points
 
     Raises :class:`~ifmatch.errors.InputError` (one line naming the array) on a wrong shape or dtype, a
-    NaN/inf, a face index out of range, too few vertices or samples inconsistent with the faces. Reads like a
-    dict (``template["vertices"]``) for the code that takes the preprocessed template as a dict.
+    NaN/inf, a face or face-id index out of range, too few vertices, coordinates that are not barycentric or
+    normals that are not unit vectors. Reads like a dict (``template["vertices"]``) for the code that takes
+    the preprocessed template as a dict.
     """
 
     vertices: np.ndarray
@@ -146,10 +148,6 @@ class Template:
         if b.min() < -1e-4 or b.max() > 1 + 1e-4 or np.abs(b.sum(axis=1) - 1).max() > 1e-4:
             raise InputError("template surface_barycentric are not barycentric coordinates (each in [0, 1], "
                              "summing to 1)")
-        p = np.einsum("nk,nkd->nd", b, v.astype(np.float64)[f[fid]])
-        scale = max(1.0, float(np.abs(v).max()))
-        if np.abs(p - self.surface_points).max() > 1e-4 * scale:
-            raise InputError("template surface_points do not lie at their (face, barycentric) positions")
         if np.abs(np.linalg.norm(self.surface_normals.astype(np.float64), axis=1) - 1).max() > 1e-3:
             raise InputError("template surface_normals are not unit vectors")
 

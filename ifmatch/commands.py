@@ -17,7 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from . import train as training
-from .checkpoint import parse_device
+from .checkpoint import parse_device, read_checkpoint
 from .config import LOSS_WEIGHTS, apply_overrides, get_preset, loss_preset
 from .data.io import load_shape, save_map
 from .match import Matcher
@@ -89,6 +89,8 @@ def _cli_train(args: argparse.Namespace) -> int:
     cfg = apply_overrides(cfg, args.overrides)
     training.check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)  # before minutes of preprocessing
     parse_device(args.device)  # before minutes of preprocessing too
+    if args.resume and (args.out / "last.pt").exists():  # an old-format or damaged last.pt: one line, also before
+        read_checkpoint(args.out / "last.pt")
     data = training.load_training_set(args.data, cfg, limit=args.limit, workers=args.workers,
                                       progress=not args.no_progress)
     summary = training.train(cfg, data, args.out, resume=args.resume, overwrite=args.overwrite,

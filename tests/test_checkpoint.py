@@ -127,7 +127,6 @@ def _broken(**change):
     (dict(surface_normals=lambda a: a["surface_normals"][:5]), "surface_normals must have shape"),
     (dict(volume_sdf=lambda a: a["volume_sdf"][:, None]), "volume_sdf must have shape"),
     (dict(surface_barycentric=lambda a: a["surface_barycentric"] * 2), "barycentric"),
-    (dict(surface_points=lambda a: a["surface_points"] + 0.01), "do not lie at"),
     (dict(surface_normals=lambda a: a["surface_normals"] * 3), "not unit"),
     (dict(volume_points=lambda a: a["volume_points"][:0], volume_sdf=lambda a: a["volume_sdf"][:0]), "volume samples"),
 ])
@@ -401,6 +400,18 @@ def test_export_model_script_converts(small, tmp_path, capsys):
     assert "--trust-pickle" in capsys.readouterr().err
     assert mod.main(["--convert", str(old), str(tmp_path / "new.pt"), "--trust-pickle"]) == 0
     assert json.loads(capsys.readouterr().out.rsplit("}", 1)[0] + "}")["format"] == 2
+
+
+def test_train_resume_over_a_format1_checkpoint_is_one_line_before_preprocessing(small, tmp_path, monkeypatch,
+                                                                                  capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    before = _format1(small, run / "last.pt").read_bytes()
+    monkeypatch.setattr(T, "load_training_set", lambda *a, **k: pytest.fail("preprocessed before the check"))
+    rc = cli.main(["train", "--preset", "quick", "--data", str(tmp_path), "--out", str(run), "--resume"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "format-1" in err[0] and "--convert" in err[0] and "--trust-pickle" in err[0]
+    assert (run / "last.pt").read_bytes() == before
 
 
 # ----------------------------------------------------------------------------------------------------------
