@@ -88,3 +88,35 @@ def test_every_ifmatch_command_of_reproduce_cpu_parses():
         assert getattr(args, "func", None), argv
         if argv[1] == "train":
             assert args.resume, f"reproduce_cpu.sh must resume its trainings: {' '.join(argv)}"
+
+
+def test_canonical_frame_benchmark_inverts_each_files_transform(tmp_path):
+    import numpy as np
+    import trimesh
+
+    from ifmatch.data.io import load_shape, save_cloud, save_mesh
+    from ifmatch.data.openworld import random_transform  # the generator's own transforms
+
+    m = trimesh.creation.icosphere(2)
+    clean = np.asarray(m.vertices) * [0.3, 0.9, 0.2]
+    bench = tmp_path / "bench"
+    entries = []
+    rng = np.random.default_rng(0)
+    for i, kind in enumerate(("mesh", "cloud")):
+        tf = random_transform(rng)
+        x, t = tf.apply(clean), tf.to_json()
+        f = bench / "v" / f"s{i}.ply"
+        f.parent.mkdir(parents=True, exist_ok=True)
+        save_mesh(f, x, np.asarray(m.faces)) if kind == "mesh" else save_cloud(f, x)
+        np.save(bench / "v" / f"s{i}.gt.npy", np.arange(len(clean)))
+        entries.append({"variant": "v", "shape": f"s{i}", "source": "../clean/s.ply", "file": f"v/s{i}.ply",
+                        "gt": f"v/s{i}.gt.npy", "kind": kind, "transform": t})
+    (bench / "variants.json").write_text(json.dumps({"entries": entries}))
+    p = _run("canonical_frame_benchmark.py", str(bench), str(tmp_path / "out"))
+    assert p.returncode == 0, p.stderr
+    index = json.loads((tmp_path / "out" / "variants.json").read_text())
+    assert all("transform" not in e for e in index["entries"])
+    for e in index["entries"]:
+        back = load_shape(tmp_path / "out" / e["file"]).vertices
+        assert np.abs(back - clean).max() < 1e-4 * np.abs(clean).max() + 1e-5, e["file"]
+    assert _run("canonical_frame_benchmark.py", str(bench), str(tmp_path / "out")).returncode == 2  # not empty
