@@ -124,6 +124,35 @@ class EarlyStop:
         return bool(self.patience) and self.bad >= self.patience
 
 
+class LatentAdam:
+    """Adam (Kingma & Ba 2015) on the one latent of a fit: the arithmetic of ``torch.optim.Adam``'s
+    single-tensor path (betas (0.9, 0.999), eps 1e-8, no weight decay), without its machinery.
+
+    ``torch.optim.Optimizer`` imports ``torch._dynamo`` on first use (about 2 CPU-s and a thousand files, once
+    per process, inside the first fit); a fit needs none of it. ``step(grad)`` updates the latent in place.
+    """
+
+    def __init__(self, z: torch.Tensor, lr: float, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.z, self.lr, self.eps = z, float(lr), float(eps)
+        self.beta1, self.beta2 = betas
+        self.exp_avg = torch.zeros_like(z, memory_format=torch.preserve_format)
+        self.exp_avg_sq = torch.zeros_like(z, memory_format=torch.preserve_format)
+        self.t = 0
+
+    @torch.no_grad()
+    def step(self, grad: torch.Tensor) -> None:
+        """One Adam update of the latent with gradient ``grad`` (the latent's shape)."""
+        self.t += 1
+        self.exp_avg.lerp_(grad, 1 - self.beta1)
+        self.exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
+        step = float(self.t)
+        bias_correction1 = 1 - self.beta1 ** step
+        bias_correction2 = 1 - self.beta2 ** step
+        step_size = self.lr / bias_correction1
+        denom = (self.exp_avg_sq.sqrt() / bias_correction2 ** 0.5).add_(self.eps)
+        self.z.addcdiv_(self.exp_avg, denom, value=-step_size)
+
+
 def _hash_arrays(*arrays) -> str:
     h = hashlib.sha256()
     for a in arrays:
@@ -373,7 +402,7 @@ class Fitter:
                 inp._samples[key] = self.input_samples(vr, inp.shape.faces, inp.seed)
             samples = inp._samples[key]
         z = z.clone().requires_grad_(True)
-        opt = torch.optim.Adam([z], lr=I.stage1_lr)
+        opt = LatentAdam(z, I.stage1_lr)
         hist: list[float] = []
         rng, n = inp.rng, I.n_points
         use_sdr = samples is not None and I.use_sdr and w["sdr"] != 0
@@ -404,9 +433,7 @@ class Fitter:
                 terms["sdr"] = sdr.sdr_loss(self.t_volume_sdf[e][None], sig_hat, eta=L.sdr_eta)
             terms["latent"] = losses.latent_loss(z[None])
             total, _ = losses.map_energy(terms, w, I.latent_weight)
-            opt.zero_grad()
-            total.backward()
-            opt.step()
+            opt.step(torch.autograd.grad(total, z)[0])
             v = float(total.detach())
             hist.append(v)
             if stop.update(v, z):
@@ -425,7 +452,7 @@ class Fitter:
         if I.stage2_steps <= 0:
             return z, []
         z = z.clone().requires_grad_(True)
-        opt = torch.optim.Adam([z], lr=I.stage2_lr)
+        opt = LatentAdam(z, I.stage2_lr)
         target = self._target(inp, rotation)
         tpl = self._chamfer_points(inp.rng)
         hist: list[float] = []
@@ -435,9 +462,7 @@ class Fitter:
                 break
             a, b = target(self._deform(z, tpl))
             total = a + b + I.latent_weight * losses.latent_loss(z[None])
-            opt.zero_grad()
-            total.backward()
-            opt.step()
+            opt.step(torch.autograd.grad(total, z)[0])
             v = float(a.detach() + b.detach())
             hist.append(v)
             if on_step is not None:

@@ -394,3 +394,18 @@ def test_short_fit_matches_the_values_recorded_before_the_refactor(monkeypatch, 
     np.testing.assert_allclose(r.latent.numpy(), rec["latent"], **kw)
     np.testing.assert_allclose(r.template_deformed[[0, 50, 100, 199]], rec["template_rows"], **kw)
     np.testing.assert_allclose(r.template_deformed.mean(0), rec["template_mean"], **kw)
+
+
+def test_latent_adam_is_torch_adam_bit_for_bit():
+    from ifmatch.infer import LatentAdam
+
+    torch.manual_seed(0)
+    z1 = torch.randn(16, requires_grad=True)
+    z2 = z1.detach().clone().requires_grad_(True)
+    o1, o2 = torch.optim.Adam([z1], lr=1e-3), LatentAdam(z2, 1e-3)
+    for i in range(50):
+        g = torch.randn(16) * (i + 1)
+        z1.grad = g.clone()
+        o1.step()
+        o2.step(g.clone())
+        assert torch.equal(z1, z2), i
