@@ -50,8 +50,9 @@ from .losses import loss_weights, total_loss
 from .model import IFMatchModel
 
 __all__ = ["ShapeSamples", "TrainingSet", "make_batch", "loss_weights", "StepLoss", "make_optimizer",
-           "train_step", "step_indices", "train", "read_log", "load_training_set", "resume_key",
-           "check_out_dir", "steps_per_epoch", "epoch_permutation", "BUDGET_FIELDS"]
+           "train_step", "step_indices", "step_batch", "rank_share", "reduce_latent_rows", "wrap_ddp", "train",
+           "read_log", "load_training_set", "resume_key", "check_out_dir", "steps_per_epoch", "epoch_permutation",
+           "BUDGET_FIELDS"]
 
 log = logging.getLogger(__name__)
 
@@ -320,32 +321,93 @@ def make_optimizer(model: nn.Module, cfg) -> torch.optim.Optimizer:
     )
 
 
+def rank_share(n_local: int, batch_size: int, world: int) -> float:
+    """Factor on one process's loss so that DDP's gradient *average* is the gradient of the global batch's mean.
+
+    Every term is a mean over the process's ``n_local`` shapes (equal point counts per shape), and DDP
+    averages the processes' gradients: ``sum_r (1/world) s_r grad(mean_r) = grad((1/B) sum_i l_i)`` when
+    ``s_r = n_r world / B``. It is 1 when ``world`` divides ``batch_size``; with 5 shapes on 2 processes
+    (3 + 2) an unscaled average would weight the second process's shapes 1.5 times as much as the first's.
+    """
+    return n_local * world / batch_size
+
+
+def reduce_latent_rows(weight: torch.Parameter, rows: torch.Tensor, world: int) -> None:
+    """All-reduce the gradient of the latent table in the rows of the global batch only, averaged as DDP does.
+
+    The latent table is left out of DDP's bucketed all-reduce (:func:`wrap_ddp`), which would average all
+    ``n_shapes x latent_dim`` entries, the rows of the other processes' shapes and of shapes in no batch
+    included; here only the ``len(rows) x latent_dim`` entries that can be non-zero travel. A row used on
+    several processes (a batch that wraps around an epoch) gets the sum of their contributions.
+
+    Parameters
+    ----------
+    weight : (n_shapes, L) parameter, the latent table (its ``.grad`` is updated in place)
+    rows : (R,) long tensor, the distinct shapes of the global batch
+    world : int, the number of processes
+    """
+    if weight.grad is None:
+        weight.grad = torch.zeros_like(weight)
+    buf = weight.grad[rows].contiguous()
+    dist.all_reduce(buf)
+    weight.grad[rows] = buf / world
+
+
+def wrap_ddp(step_loss: nn.Module) -> nn.Module:
+    """DistributedDataParallel around a ``StepLoss``, with the latent table left to :func:`reduce_latent_rows`."""
+    nn.parallel.DistributedDataParallel._set_params_and_buffers_to_ignore_for_model(step_loss, ["model.latents.weight"])
+    return nn.parallel.DistributedDataParallel(step_loss, find_unused_parameters=True)
+
+
+def _global_terms(terms: dict[str, torch.Tensor], share: float, world: int) -> dict[str, torch.Tensor]:
+    """The terms of the global batch: the processes' means, weighted by their shares (for logs and summaries)."""
+    names = list(terms)
+    v = torch.stack([terms[k].detach().float() for k in names]) * (share / world)
+    dist.all_reduce(v)
+    return dict(zip(names, v.unbind()))
+
+
 def train_step(model: nn.Module, step_loss: nn.Module, optimizer: torch.optim.Optimizer,
-               batch: dict[str, torch.Tensor], *, mark: Callable[[str], None] | None = None
+               batch: dict[str, torch.Tensor], *, mark: Callable[[str], None] | None = None,
+               share: float = 1.0, latent_rows: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """One optimiser step on Eq. 8: the terms of ``batch``, their weighted sum, backward, clip, Adam.
 
     Parameters
     ----------
     model : IFMatchModel (its parameters are clipped when ``train.grad_clip`` is set)
-    step_loss : StepLoss, or a DistributedDataParallel around one
+    step_loss : StepLoss, or a DistributedDataParallel around one (:func:`wrap_ddp`)
     optimizer : from :func:`make_optimizer`
-    batch : from :func:`make_batch`, on the model's device
+    batch : from :func:`make_batch`, on the model's device (this process's share of the global batch)
     mark : callable, optional
         Called with ``"forward"``, ``"backward"`` and ``"optimizer"`` as each phase ends (the train bench
         times the phases with it).
+    share : float
+        Under DDP, :func:`rank_share` of this process (its loss is scaled by it before backward).
+    latent_rows : (R,) long tensor, optional
+        Under DDP, the distinct shapes of the global batch (:func:`reduce_latent_rows`); required there.
 
     Returns
     -------
-    total : () tensor, the weighted energy (``losses.total_loss``); terms : dict of the unweighted terms
+    total : () tensor, the weighted energy (``losses.total_loss``); terms : dict of the unweighted terms. Under
+    DDP both are those of the global batch (the share-weighted mean over processes), equal to what one
+    process computes on the whole batch.
     """
+    ddp = isinstance(step_loss, nn.parallel.DistributedDataParallel)
+    if ddp and latent_rows is None:
+        raise InputError("train_step under DDP needs latent_rows (the global batch's shapes)")
     cfg = getattr(step_loss, "module", step_loss).cfg
     terms = step_loss(batch)
     total, _ = total_loss(terms, loss_weights(cfg.loss))
     if mark:
         mark("forward")
     optimizer.zero_grad(set_to_none=True)
-    total.backward()
+    (total * share if share != 1.0 else total).backward()
+    if ddp:
+        world = dist.get_world_size()
+        reduce_latent_rows(model.latents.weight, latent_rows, world)
+        terms = _global_terms({**terms, "total": total}, share, world)
+        total = terms.pop("total")
     if mark:
         mark("backward")
     if cfg.train.grad_clip:
@@ -354,6 +416,28 @@ def train_step(model: nn.Module, step_loss: nn.Module, optimizer: torch.optim.Op
     if mark:
         mark("optimizer")
     return total, terms
+
+
+def step_batch(data: TrainingSet, cfg, step: int, rank: int = 0, world: int = 1
+               ) -> tuple[dict[str, torch.Tensor], float, torch.Tensor]:
+    """This process's share of step ``step``'s global batch, its :func:`rank_share` and the batch's shapes.
+
+    The points are drawn for the whole global batch from one stream (``[seed, step, 0]``) and each process
+    keeps rows ``rank::world``: ``world`` processes see together exactly the batch one process sees, so a
+    DDP run follows the one-process run up to rounding (tests/test_ddp.py).
+
+    Returns
+    -------
+    batch : dict (``make_batch``) of this process's rows; share : float; rows : (R,) long tensor of the
+    distinct shapes of the global batch
+    """
+    T = cfg.train
+    idx = step_indices(T.seed, step, len(data), T.batch_size)
+    batch = make_batch(data, idx, cfg, np.random.default_rng([T.seed, step, 0]))
+    rows = torch.unique(batch["idx"])
+    if world > 1:
+        batch = {k: v[rank::world].contiguous() for k, v in batch.items()}
+    return batch, rank_share(len(batch["idx"]), len(idx), world), rows
 
 
 def _resume_from(ckpt: Path, cfg, data: TrainingSet, model: nn.Module, optimizer) -> int:
@@ -412,7 +496,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         _start_out_dir(out_dir, cfg, step)
     step_loss: nn.Module = StepLoss(model, cfg, data)
     if world > 1:
-        step_loss = nn.parallel.DistributedDataParallel(step_loss, find_unused_parameters=True)
+        step_loss = wrap_ddp(step_loss)
     spe = steps_per_epoch(len(data), T.batch_size)
     total_steps = T.max_steps if T.max_steps else T.epochs * spe
     t0 = time.time()
@@ -426,9 +510,9 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         if T.max_minutes and (time.time() - t0) > 60 * T.max_minutes:
             stopped = "time"
             break
-        idx = step_indices(T.seed, step, len(data), T.batch_size, rank, world)
-        batch = make_batch(data, idx, cfg, np.random.default_rng([T.seed, step, rank]))
-        total, terms = train_step(model, step_loss, optimizer, {k: v.to(device) for k, v in batch.items()})
+        batch, share, rows = step_batch(data, cfg, step, rank, world)
+        total, terms = train_step(model, step_loss, optimizer, {k: v.to(device) for k, v in batch.items()},
+                                  share=share, latent_rows=rows.to(device))
         _stop_if_diverged(step + 1, total, terms, ckpt)
         step += 1
         last_terms = {k: float(v.detach()) for k, v in terms.items()}
