@@ -24,7 +24,7 @@ from torch import Tensor, nn
 
 from .config import Config, ModelConfig
 from .errors import InputError
-from .nets import BatchedMLP, HyperNetwork, LayerParams, mlp_layer_shapes
+from .nets import BatchedMLP, HyperNetwork, LayerParams, batched_mlp_jacobian, mlp_layer_shapes
 
 __all__ = ["IFMatchModel", "count_parameters", "describe"]
 
@@ -122,6 +122,15 @@ class IFMatchModel(nn.Module):
         """Displacement D(t) (B, N, 3) of template points t : (B, N, 3) under given DeFieldNet params."""
         _check_points(t, "template points")
         return _chunked(self.defnet, params, t, chunk)
+
+    def displacement_jacobian_with(self, params: LayerParams, t: Tensor) -> tuple[Tensor, Tensor]:
+        """D(t) (B, N, 3) and its Jacobian ``dD_i/dt_j`` (B, N, 3, 3) under given DeFieldNet params, by forward
+        mode (:func:`ifmatch.nets.batched_mlp_jacobian`; equal to ``losses.jacobian`` up to rounding). Only
+        without active DeFieldNet dropout (a dropout mask would have to be drawn once for values and tangents)."""
+        _check_points(t, "template points")
+        if self.defnet.drop.active:
+            raise InputError("displacement_jacobian_with: DeFieldNet dropout is active; use losses.jacobian")
+        return batched_mlp_jacobian(params, t, self.defnet.activation, self.defnet.omega_0)
 
     def deform_with(self, params: LayerParams, t: Tensor, chunk: Optional[int] = None) -> Tensor:
         """Deformed template points ``t + D(t)`` (B, N, 3) under given DeFieldNet params."""

@@ -29,7 +29,7 @@ from torch import Tensor, nn
 from .errors import InputError
 
 __all__ = [
-    "siren_init_", "relu_init_", "bias_init_", "init_target_layer_", "mlp_layer_shapes", "batched_mlp",
+    "siren_init_", "relu_init_", "bias_init_", "init_target_layer_", "mlp_layer_shapes", "batched_mlp", "batched_mlp_jacobian",
     "Dropout", "set_test_time_dropout", "BatchedMLP", "HyperHead", "HyperNetwork", "ACTIVATIONS",
 ]
 
@@ -155,6 +155,64 @@ def batched_mlp(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, activation: 
             if dropout > 0.0 and training:
                 h = F.dropout(h, p=dropout, training=True)
     return h
+
+
+def batched_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, activation: str = "relu",
+                         omega_0: float = 30.0) -> tuple[Tensor, Tensor]:
+    """The outputs of :func:`batched_mlp` (no dropout) and their Jacobian w.r.t. the input points, by forward mode.
+
+    The chain rule layer by layer, ``J = W_L A_{L-1} W_{L-1} ... A_1 W_1`` with ``A_k`` the diagonal of the
+    activation's derivative at layer ``k``'s pre-activation (ReLU: the 0/1 mask; sine: ``omega_0 cos(omega_0
+    a)``). The ``in`` tangents of a hidden layer ride with its values in one matmul per layer
+    are ``in`` more rows of the layer's matmul (``(B, in N, H) @ W^T``), so that the Jacobian costs first-order
+    autograd only (no double backward, which ``losses.jacobian``'s reverse-mode passes need) for the same
+    matmul FLOPs.
+
+    Parameters
+    ----------
+    params : list of ``(W (B, out, in), b (B, out))`` (``B == 1`` broadcasts), as :func:`batched_mlp`
+    x : (B, N, in) float tensor
+    activation, omega_0 : as :func:`batched_mlp`
+
+    Returns
+    -------
+    y : (B, N, out) float tensor, equal to ``batched_mlp(params, x, activation, omega_0)`` up to rounding
+    jac : (B, N, out, in) float tensor, ``jac[b, n, i, j] = d y[b, n, i] / d x[b, n, j]``
+    """
+    if activation not in ACTIVATIONS:
+        raise InputError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
+    if x.dim() != 3:
+        raise InputError(f"points must be (B, N, in), got shape {tuple(x.shape)}")
+    if len(params) == 0:
+        raise InputError("an MLP needs at least one layer")
+    B, N, d = x.shape
+    h, tangents = x, None  # tangents: (B, d * N, width), rows j * N + n = d h[n] / d x[n, j]
+    last = len(params) - 1
+    for i, (W, b) in enumerate(params):
+        if W.dim() != 3 or b.dim() != 2 or W.shape[:2] != b.shape or W.shape[2] != h.shape[2]:
+            raise InputError(f"layer {i}: weight {tuple(W.shape)} / bias {tuple(b.shape)} do not fit input "
+                             f"{tuple(h.shape)}")
+        if W.shape[0] != B:
+            if W.shape[0] != 1:
+                raise InputError(f"layer {i}: parameters for {W.shape[0]} shapes, points for {B}")
+            W, b = W.expand(B, -1, -1), b.expand(B, -1)
+        Wt = W.transpose(1, 2)  # (B, in, out)
+        width = W.shape[1]
+        pre = torch.baddbmm(b.unsqueeze(1), h, Wt)
+        if tangents is None:  # first layer: the tangent of x_j is e_j, so W e_j = row j of W^T for every point
+            t_pre = Wt.unsqueeze(2)  # (B, d, 1, width), broadcast over the points
+        else:
+            t_pre = torch.bmm(tangents, Wt).view(B, d, N, width)
+        if i == last:
+            return pre, t_pre.expand(B, d, N, width).permute(0, 2, 3, 1)
+        if activation == "sine":
+            h = torch.sin(omega_0 * pre)
+            slope = omega_0 * torch.cos(omega_0 * pre)
+        else:
+            h = torch.relu(pre)
+            slope = (pre > 0).to(pre.dtype)
+        tangents = (slope.unsqueeze(1) * t_pre).reshape(B, d * N, width)
+    raise AssertionError("unreachable")
 
 
 class Dropout(nn.Module):

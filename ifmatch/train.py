@@ -56,6 +56,8 @@ __all__ = ["ShapeSamples", "TrainingSet", "make_batch", "loss_weights", "StepLos
 
 log = logging.getLogger(__name__)
 
+JACOBIAN_MODES = ("forward", "autograd")
+
 
 # ----------------------------------------------------------------------------------------------------------
 # data
@@ -177,13 +179,21 @@ class StepLoss(nn.Module):
     model : IFMatchModel
     cfg : Config (its ``loss`` and ``model`` sections say which terms are on)
     data : TrainingSet (the shapes' full volume samples and their k-d trees, for L_SDR)
+    jacobian : {"forward", "autograd"}
+        How L_smooth / L_vol get the Jacobian of D: ``"forward"`` (default) by forward mode with the values
+        (``model.displacement_jacobian_with``: first-order autograd only), ``"autograd"`` by three reverse-mode
+        passes kept in the graph (``losses.jacobian``; always used while DeFieldNet dropout is active). The two
+        agree up to float rounding (tests/test_train.py); only the speed differs.
     """
 
-    def __init__(self, model: nn.Module, cfg, data: TrainingSet | None):
+    def __init__(self, model: nn.Module, cfg, data: TrainingSet | None, *, jacobian: str = "forward"):
         super().__init__()
+        if jacobian not in JACOBIAN_MODES:
+            raise InputError(f"StepLoss: jacobian must be one of {JACOBIAN_MODES}, got {jacobian!r}")
         self.model = model
         self.cfg = cfg
         self.data = data
+        self.jacobian = jacobian
 
     def _interpolate(self, deformed: torch.Tensor, idx: torch.Tensor):
         """Eq. 2-3: the SDF of each batch shape at ``deformed`` (B, N, 3), from its K nearest volume samples."""
@@ -232,8 +242,13 @@ class StepLoss(nn.Module):
         if w["sdr"] == 0 and not need_jac:
             return {"sdr": zero, "smooth": zero, "vol": zero}
         out = {}
-        t = batch["t_volume"].clone().requires_grad_(need_jac)
-        disp = self.model.displacement(z, t)
+        J = None
+        if need_jac and self.jacobian == "forward" and not self.model.defnet.drop.active:
+            t = batch["t_volume"]
+            disp, J = self.model.displacement_jacobian_with(self.model.deform_params(z), t)
+        else:
+            t = batch["t_volume"].clone().requires_grad_(need_jac)
+            disp = self.model.displacement(z, t)
         if w["sdr"] != 0:
             sig_hat, info = self._interpolate(t + disp, batch["idx"])
             out["sdr"] = sdr.sdr_loss(batch["t_volume_sdf"], sig_hat, eta=L.sdr_eta)
@@ -241,7 +256,7 @@ class StepLoss(nn.Module):
         else:
             out["sdr"] = zero
         if need_jac:
-            J = losses.jacobian(disp, t)
+            J = losses.jacobian(disp, t) if J is None else J
             out["smooth"] = losses.smoothness_loss(J)
             out["vol"] = losses.volume_loss(J, form=L.volume_form)
         else:
