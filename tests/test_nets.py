@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from ifmatch.errors import InputError
 from ifmatch.nets import (
-    BatchedMLP, Dropout, HyperHead, HyperNetwork, batched_mlp, bias_init_, init_target_layer_, mlp_layer_shapes,
+    BatchedMLP, Dropout, HyperHead, HyperNetwork, batched_mlp, batched_mlp_jacobian, bias_init_, init_target_layer_, mlp_layer_shapes,
     relu_init_, set_test_time_dropout, siren_init_,
 )
 
@@ -73,6 +73,57 @@ def test_batched_mlp_matches_per_shape_loop(activation):
             if i < len(params) - 1:
                 h = torch.sin(2.0 * h) if activation == "sine" else torch.relu(h)
         torch.testing.assert_close(out[s], h, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("activation", ["relu", "sine"])
+@pytest.mark.parametrize("n_hidden", [0, 2])
+@pytest.mark.parametrize("param_batch", [3, 1])
+def test_batched_mlp_jacobian_is_jacrev_of_batched_mlp(activation, n_hidden, param_batch):
+    # oracle: torch.func.jacrev of the plain forward, point by point, in float64 (no rounding to argue about)
+    g = torch.Generator().manual_seed(1)
+    B, N = 3, 11
+    params = [(W.double(), b.double()) for W, b in _random_params(param_batch, mlp_layer_shapes(3, 6, n_hidden, 3), g)]
+    x = torch.randn(B, N, 3, generator=g, dtype=torch.float64)
+    y, jac = batched_mlp_jacobian(params, x, activation=activation, omega_0=2.0)
+    assert y.shape == (B, N, 3) and jac.shape == (B, N, 3, 3)
+    torch.testing.assert_close(y, batched_mlp(params, x, activation=activation, omega_0=2.0), rtol=1e-12, atol=1e-12)
+    for s in range(B):
+        sp = [(W[min(s, param_batch - 1)][None], b[min(s, param_batch - 1)][None]) for W, b in params]
+
+        def f(p, sp=sp):
+            return batched_mlp(sp, p.view(1, 1, 3), activation=activation, omega_0=2.0).view(3)
+
+        oracle = torch.func.vmap(torch.func.jacrev(f))(x[s])
+        torch.testing.assert_close(jac[s], oracle, rtol=1e-10, atol=1e-12)
+
+
+def test_batched_mlp_jacobian_gradients_are_those_of_the_reverse_mode_jacobian():
+    # training back-propagates through the Jacobian: the parameter gradients of a loss on (y, J) must equal
+    # those through torch.autograd's create_graph Jacobian (losses.jacobian's way), float64
+    g = torch.Generator().manual_seed(2)
+    params = [(W.double().requires_grad_(), b.double().requires_grad_())
+              for W, b in _random_params(2, mlp_layer_shapes(3, 5, 2, 3), g)]
+    x = torch.randn(2, 7, 3, generator=g, dtype=torch.float64)
+
+    def loss(y, jac):
+        return (jac ** 2).sum() + jac.det().sum() + y.pow(3).sum()
+
+    y, jac = batched_mlp_jacobian(params, x, activation="relu")
+    fwd = torch.autograd.grad(loss(y, jac), [t for p in params for t in p])
+    xr = x.clone().requires_grad_(True)
+    yr = batched_mlp(params, xr, activation="relu")
+    rows = [torch.autograd.grad(yr[..., i].sum(), xr, create_graph=True)[0] for i in range(3)]
+    rev = torch.autograd.grad(loss(yr, torch.stack(rows, dim=-2)), [t for p in params for t in p])
+    for a, b in zip(fwd, rev):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_batched_mlp_jacobian_rejects_bad_shapes():
+    params = _random_params(2, mlp_layer_shapes(3, 4, 1, 3), torch.Generator().manual_seed(0))
+    with pytest.raises(InputError, match="parameters for 2 shapes"):
+        batched_mlp_jacobian(params, torch.zeros(3, 5, 3))
+    with pytest.raises(InputError, match="points must be"):
+        batched_mlp_jacobian(params, torch.zeros(5, 3))
 
 
 def test_batched_mlp_broadcasts_one_parameter_set():

@@ -19,6 +19,7 @@ from _fixtures import QUICK_STEPS, humans_dir, quick_cfg, quick_run, subprocess_
 from _synthetic import ellipsoid_training_data, regression_config
 from ifmatch import checkpoint as C
 from ifmatch import cli
+from ifmatch.config import apply_overrides
 from ifmatch import train as T
 from ifmatch.errors import CheckpointError, InputError
 from ifmatch.model import IFMatchModel
@@ -117,6 +118,35 @@ def test_training_losses_match_the_values_recorded_before_the_refactor(tmp_path,
     assert set(rows[0]) - {"step", "epoch", "seconds"} == set(recorded)
     for term, values in recorded.items():
         np.testing.assert_allclose([r[term] for r in rows], values, rtol=TRAIN_RTOL, atol=TRAIN_ATOL, err_msg=term)
+
+
+@pytest.mark.parametrize("activation", ["relu", "sine"])
+def test_forward_mode_jacobian_step_equals_the_autograd_step(activation):
+    # StepLoss's default forward-mode Jacobian against the three reverse-mode passes (losses.jacobian): same
+    # terms and same gradients of every parameter up to float32 rounding (a mean of 2,000 float32 values
+    # summed in another order: relative error ~1e-6; the gradients go through one more matmul chain)
+    template, shapes = ellipsoid_training_data(n_shapes=4)
+    data = T.TrainingSet(template, shapes)
+    cfg = apply_overrides(regression_config("paper"), [f"model.def_activation={activation}"])
+    assert cfg.loss.smooth > 0 and cfg.loss.vol > 0
+    torch.manual_seed(0)
+    model = IFMatchModel(cfg.model, len(data))
+    batch = T.make_batch(data, np.arange(4), cfg, np.random.default_rng(0))
+    out = {}
+    for mode in ("forward", "autograd"):
+        model.zero_grad(set_to_none=True)
+        terms = T.StepLoss(model, cfg, data, jacobian=mode)(batch)
+        T.total_loss(terms, T.loss_weights(cfg.loss))[0].backward()
+        out[mode] = ({k: float(v.detach()) for k, v in terms.items()},
+                     {n: q.grad.clone() for n, q in model.named_parameters() if q.grad is not None})
+    (ft, fg), (at, ag) = out["forward"], out["autograd"]
+    for k in at:
+        assert ft[k] == pytest.approx(at[k], rel=1e-5, abs=1e-9), k
+    assert fg.keys() == ag.keys()
+    for n in ag:
+        assert float((fg[n] - ag[n]).abs().max()) <= 1e-4 * float(ag[n].abs().max()) + 1e-12, n
+    with pytest.raises(InputError, match="jacobian must be one of"):
+        T.StepLoss(model, cfg, data, jacobian="finite-differences")
 
 
 def test_train_step_is_one_adam_step_on_the_weighted_terms():
