@@ -1,5 +1,5 @@
 """Tests for ifmatch.train: the loss falls, determinism, checkpoints, resume (in process and after SIGKILL),
-DDP on two CPU processes, ablation switches and CLI errors. Tiny anny data, quick preset."""
+the batch-size check of DDP, ablation switches and CLI errors. Tiny anny data, quick preset."""
 
 from __future__ import annotations
 
@@ -302,28 +302,7 @@ def test_resume_after_sigkill(humans_dir, quick_run, tmp_path):
 # ----------------------------------------------------------------------------------------------------------
 # DDP
 # ----------------------------------------------------------------------------------------------------------
-@pytest.mark.slow
-def test_ddp_two_cpu_processes(humans_dir, quick_run, tmp_path):
-    run = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone", "-m", "ifmatch",
-           "train", "--preset", "quick", "--data", str(humans_dir), "--out", str(run), "--set", "train.max_steps=20",
-           "--set", "train.log_every=1", "--set", "train.max_minutes=none", "--no-progress", "--workers", "1"]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, env=subprocess_env())
-    assert p.returncode == 0, p.stderr[-3000:]
-    summaries = [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
-    assert len(summaries) == 1 and summaries[0]["world"] == 2 and summaries[0]["steps"] == 20  # rank 0 only
-    assert sorted(x.name for x in run.iterdir()) == ["config.json", "last.pt", "log.jsonl", "loss_curves.png"]
-    assert C.read_checkpoint(run / "last.pt")["step"] == 20
-    rows = T.read_log(run / "log.jsonl")
-    assert _steps_of(rows) == list(range(1, 21))
-    ddp = np.array([r["total"] for r in rows])
-    single = np.array([r["total"] for r in quick_run["rows"][:20]])
-    for curve in (ddp, single):
-        assert np.isfinite(curve).all() and curve[-5:].mean() < 0.9 * curve[:5].mean()
-    model, _, _ = C.load_model(run / "last.pt")
-    assert torch.isfinite(model.latents.weight).all()
-
-
+# (two processes against one on the same global batch: tests/test_ddp.py)
 def test_batch_smaller_than_world_is_an_input_error(train_set, tmp_path, monkeypatch):
     monkeypatch.setattr(T, "_dist_info", lambda: (0, 2))
     with pytest.raises(InputError, match="at least the number of processes"):
