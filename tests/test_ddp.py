@@ -17,6 +17,7 @@ import torch
 
 from _fixtures import humans_dir, quick_cfg, subprocess_env, train_set  # noqa: F401
 from _synthetic import ellipsoid_training_data, regression_config
+from ifmatch import checkpoint as C
 from ifmatch import train as T
 from ifmatch.config import apply_overrides
 from ifmatch.model import IFMatchModel
@@ -101,7 +102,7 @@ def test_two_nodes_give_the_latents_and_weights_of_one_process(humans_dir, train
         for k, v in q.items():
             if k != "seconds":
                 assert r[k] == pytest.approx(v, rel=1e-4, abs=1e-7), (r["step"], k)
-    a, b = T.read_checkpoint(run / "last.pt")["model"], T.read_checkpoint(one / "last.pt")["model"]
+    a, b = C.read_checkpoint(run / "last.pt")["model"], C.read_checkpoint(one / "last.pt")["model"]
     assert a.keys() == b.keys()
     for k in a:
         # Adam moves each entry by at most ~lr = 1e-3 a step whatever the gradient's size; an entry whose
