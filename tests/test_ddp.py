@@ -56,7 +56,7 @@ def test_shares_of_two_processes_average_to_the_one_process_gradient(batch_size)
         assert float((avg - g).abs().max()) <= tol, n
     for k, v in single_terms.items():  # the share-weighted mean of the terms is the global batch's term
         mixed = sum(float(t[1][k].detach()) * p[1] / 2 for t, p in zip(per_rank, parts))
-        assert mixed == pytest.approx(float(v), rel=1e-5, abs=1e-9), k
+        assert mixed == pytest.approx(float(v.detach()), rel=1e-5, abs=1e-9), k
     unscaled = [_grads(model, cfg, data, b)[0] for b, _, _ in parts]
     lat = (unscaled[0]["latents.weight"] + unscaled[1]["latents.weight"]) / 2
     off = float((lat - single["latents.weight"]).abs().max()) / float(single["latents.weight"].abs().max())
