@@ -120,3 +120,16 @@ def test_canonical_frame_benchmark_inverts_each_files_transform(tmp_path):
         back = load_shape(tmp_path / "out" / e["file"]).vertices
         assert np.abs(back - clean).max() < 1e-4 * np.abs(clean).max() + 1e-5, e["file"]
     assert _run("canonical_frame_benchmark.py", str(bench), str(tmp_path / "out")).returncode == 2  # not empty
+
+
+def test_compare_runs_pairs_rows_by_variant_source_target(tmp_path):
+    head = "variant,method,pair,source,target,status,error_x100\n"
+    a = tmp_path / "a.csv"
+    b = tmp_path / "b.csv"
+    a.write_text(head + "".join(f"v,ifmatch,{i},s{i},t{i},ok,{10 + i}\n" for i in range(6)) + "v,ifmatch,9,x,y,failed,\n")
+    b.write_text(head + "".join(f"v,ifmatch,{i},s{i},t{i},ok,{8 + i}\n" for i in reversed(range(5))))
+    p = _run("compare_runs.py", str(a), str(b), "--labels", "A,B")
+    assert p.returncode == 0, p.stderr
+    row = p.stdout.strip().splitlines()[-1]
+    assert row.startswith("| v | 5 | 12.00 [") and row.endswith("| -2.00 [-2.00, -2.00] |"), row
+    assert _run("compare_runs.py", str(a), str(tmp_path / "missing.csv")).returncode == 2
