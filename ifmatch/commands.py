@@ -12,15 +12,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 from . import train as training
 from .checkpoint import parse_device, read_checkpoint
-from .config import LOSS_WEIGHTS, apply_overrides, get_preset, loss_preset
+from .config import LOSS_WEIGHTS, ORIENT_AXES, apply_overrides, get_preset, loss_preset
 from .data.io import load_shape, save_map
-from .match import Matcher
+from .match import Matcher, describe_fit, fit_warning
 
 
 def write_loss_figure(out_dir: Path) -> None:
@@ -118,15 +119,38 @@ def _add_match(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override an inference setting, e.g. --set infer.rotation_search=true")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--up", choices=ORIENT_AXES, default=None,
+                   help="the inputs' up axis (default: decided per shape by the model)")
+    p.add_argument("--yaw", type=float, default=None, metavar="DEG",
+                   help="the inputs' facing about their up axis, degrees (default: decided per shape)")
+    p.add_argument("--canonical", action="store_true",
+                   help="the inputs are already in the canonical frame (Y up, facing +Z): no orientation search")
     p.set_defaults(func=_cli_match)
+
+
+def orient_overrides(up: str | None, yaw: float | None, canonical: bool) -> list[str]:
+    """The ``infer.orient*`` overrides of ``--up`` / ``--yaw`` / ``--canonical``."""
+    out = ["infer.orient=canonical"] if canonical else []
+    if up is not None:
+        out.append(f"infer.orient_up={up}")
+    if yaw is not None:
+        out.append(f"infer.orient_yaw={float(yaw)}")
+    return out
 
 
 def _cli_match(args: argparse.Namespace) -> int:
     t_all = time.perf_counter()
     src = load_shape(args.source)
     tgt = load_shape(args.target)
-    matcher = Matcher(args.checkpoint, overrides=args.overrides)
+    matcher = Matcher(args.checkpoint,
+                      overrides=list(args.overrides) + orient_overrides(args.up, args.yaw, args.canonical))
     res, t = matcher.match(src, tgt, seed=args.seed)
+    for who, shape in (("source", src), ("target", tgt)):
+        fit = matcher.fit(shape, seed=args.seed)  # cached: the fit the map came from
+        print(describe_fit(who, fit))
+        warn = fit_warning(who, fit)
+        if warn:
+            print(warn, file=sys.stderr)
     p2p = res.with_outliers_marked() if args.flag_outliers else res.p2p_src_to_tgt
     save_map(args.out, p2p)
     for who in ("source", "target"):

@@ -250,6 +250,10 @@ class TrainConfig:
         _check_positive("train", self, ("seed",), allow_zero=True)
 
 
+#: the signed axes an input's up direction may be given as (``infer.orient_up``, ``ifmatch match --up``)
+ORIENT_AXES = ("x", "y", "z", "-x", "-y", "-z")
+
+
 @dataclass(frozen=True)
 class InferConfig:
     """Test-time fitting (§3.5): stage 1 MAP latent fit, stage 2 Chamfer refinement, then the map."""
@@ -298,10 +302,37 @@ class InferConfig:
     # a source point whose distance to its deformed template exceeds this (normalised frame, unit sphere) is
     # flagged as an outlier by the map (ifmatch.match)
     outlier_threshold: float = 0.04
+    # input conventions (ifmatch.orient): "search" decides the up axis and facing from the model's own evidence
+    # (hypotheses ranked by a cheap retrieval Chamfer, the best few refined by short fits and scored by the
+    # fitted energy); "canonical" takes the file's frame as is (the paper's setting; ifmatch <= 0.2's maps)
+    orient: str = "search"
+    # fix the orientation instead (`ifmatch match --up/--yaw`): the signed file axis that is up, the facing
+    orient_up: Optional[str] = None
+    orient_yaw: Optional[float] = None
+    # the search: facings per up direction, also the input's principal axes as up directions, training latents
+    # of the coarse ranking, hypotheses refined, Chamfer steps of each short fit, the scoring rule
+    # (ifmatch.orient.RULES), a finer local grid around the decision (tilt/yaw, Chamfer of the fitted template)
+    orient_yaws: int = 12
+    orient_principal: bool = True
+    orient_latents: int = 32
+    orient_refine: int = 2
+    orient_steps: int = 60
+    orient_rule: str = "chamfer+sdf+normal"
+    orient_local: bool = False
+    # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
+    # from the fitted template, and the RMS Chamfer relative to the shape's radius
+    quality_max_unexplained: float = 0.1
+    quality_max_chamfer: float = 0.05
 
     def __post_init__(self) -> None:
         _check_positive("infer", self, ("stage1_lr", "stage2_lr", "n_points", "max_target_points", "n_restarts",
-                                        "retrieval_points", "n_rotations", "time_budget_s", "outlier_threshold"))
+                                        "retrieval_points", "n_rotations", "time_budget_s", "outlier_threshold",
+                                        "orient_yaws", "orient_latents", "orient_refine",
+                                        "quality_max_unexplained", "quality_max_chamfer"))
+        _check_positive("infer", self, ("orient_steps",), allow_zero=True)
+        _check_choice("infer", "orient", self.orient, ("search", "canonical"))
+        if self.orient_up is not None:
+            _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",
                                         "dense_template_subdiv"), allow_zero=True)
         if not 0.0 <= self.chamfer_trim < 1.0:

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from . import losses, sdr
+from . import losses, orient, sdr
 from .config import apply_overrides, to_dict
 from .data.cache import atomic_save_npz
 from .data.io import Normalisation, Shape, normalise
@@ -49,6 +49,7 @@ from .errors import InputError
 from .nets import set_test_time_dropout
 
 log = logging.getLogger(__name__)
+ORIENT_STREAM = 0x0417  # the orientation search draws from its own stream: the fit's own stream is untouched
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -65,6 +66,9 @@ class FitResult:
         ORIGINAL frame (rotation and normalisation undone).
     history : per-stage loss lists; timings : seconds per stage.
     score : final symmetric Chamfer of the kept start; start : its index among the ``n_starts`` tried.
+    orientation : how the input's frame was decided (:mod:`ifmatch.orient`: ``how``, ``up_axis``, ``tilt_deg``,
+        ``yaw_deg``, ``unit``, ``offset``, the hypotheses' ``scores`` and their ``margin``).
+    quality : the fit-quality figure (:func:`ifmatch.orient.fit_quality`) and ``poor`` (the warning rule).
     """
 
     latent: torch.Tensor
@@ -76,6 +80,8 @@ class FitResult:
     score: float = float("nan")
     start: int = 0
     n_starts: int = 1
+    orientation: dict = field(default_factory=dict)
+    quality: dict = field(default_factory=dict)
 
     def to_input_frame(self, x_norm: np.ndarray) -> np.ndarray:
         """Map points from the fitted (rotated, normalised) frame back to the input's frame."""
@@ -200,7 +206,9 @@ class FitCache:
                                 normalisation=Normalisation(centre=z["centre"], scale=float(z["scale"])),
                                 template_deformed=z["template_deformed"], history=json.loads(str(z["history"])),
                                 timings={"cached": 0.0}, score=float(z["score"]), start=int(z["start"]),
-                                n_starts=int(z["n_starts"]))
+                                n_starts=int(z["n_starts"]),
+                                orientation=json.loads(str(z["orientation"])) if "orientation" in z else {},
+                                quality=json.loads(str(z["quality"])) if "quality" in z else {})
         except Exception as exc:  # corrupt or stale: refit
             log.warning("fit cache %s unreadable (%s): refitting", p.name, exc)
             p.unlink(missing_ok=True)
@@ -216,7 +224,9 @@ class FitCache:
                             centre=res.normalisation.centre, scale=np.array(res.normalisation.scale),
                             template_deformed=res.template_deformed,
                             history=np.array(json.dumps(res.history)), timings=np.array(json.dumps(res.timings)),
-                            score=np.array(res.score), start=np.array(res.start), n_starts=np.array(res.n_starts))
+                            score=np.array(res.score), start=np.array(res.start), n_starts=np.array(res.n_starts),
+                            orientation=np.array(json.dumps(res.orientation)),
+                            quality=np.array(json.dumps(res.quality)))
         self.memory[key] = res
 
 
@@ -511,8 +521,14 @@ class Fitter:
             if hit is not None:
                 return hit
         inp = self.prepare(shape, seed)
+        decision = orient.decide(self, inp, np.random.default_rng([int(seed), ORIENT_STREAM]))
+        if decision.how != "canonical":  # the input normalised in the decided frame (its bbox is that frame's)
+            inp.normalisation = decision.normalisation
+            inp.points = decision.normalisation.apply(np.asarray(shape.vertices, np.float64))
+            inp.rotations = [R @ decision.rotation for R in inp.rotations]
         starts = self.retrieve_starts(inp)
-        timings = {"init": time.perf_counter() - inp.t0, "stage1": 0.0, "stage2": 0.0}
+        timings = {"orient": decision.seconds, "init": time.perf_counter() - inp.t0 - decision.seconds,
+                   "stage1": 0.0, "stage2": 0.0}
         best = None
         for k, st in enumerate(starts):
             if k > 0 and self._cut(inp, f"the restarts ({len(starts) - k} of {len(starts)} starts not tried)"):
@@ -527,12 +543,24 @@ class Fitter:
             if best is None or score < best[0]:
                 best = (score, z2, st.rotation, h1, h2, k)
         score, z2, R, h1, h2, k_best = best
-        res = FitResult(latent=z2, rotation=R, normalisation=inp.normalisation,
-                        template_deformed=self.template_in_input_frame(inp, z2, R),
+        tpl = self.template_in_input_frame(inp, z2, R)
+        res = FitResult(latent=z2, rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
                         history={"stage1": h1, "stage2": h2}, timings=timings, score=float(score), start=int(k_best),
-                        n_starts=len(starts))
+                        n_starts=len(starts), **self._orientation_and_quality(inp, decision, R, tpl, score))
         self.cache.put(key, res)
         return res
+
+    def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
+                                 score: float) -> dict:
+        """``FitResult.orientation`` and ``FitResult.quality`` of a finished fit (:mod:`ifmatch.orient`)."""
+        I = self.cfg.infer
+        v = np.asarray(inp.shape.vertices, np.float64)
+        o = {"how": decision.how, **orient.describe(R, v, inp.normalisation), "margin": decision.margin,
+             "scores": decision.scores}
+        s = inp.normalisation.scale
+        q = orient.fit_quality(v / s, tpl / s, score, decision.margin, I.outlier_threshold)
+        q["poor"] = orient.is_poor(q, I.quality_max_unexplained, I.quality_max_chamfer)
+        return {"orientation": o, "quality": q}
 
     def fit_many(self, shapes: list[Shape], *, seed: int = 0, progress: bool = True) -> list[FitResult]:
         """Fit N shapes once each (N fits, not N^2, for all pairs among them)."""

@@ -118,10 +118,43 @@ class Matcher:
         t["stages_source"] = fs.timings
         t["stages_target"] = ft.timings
         t["starts_source"], t["starts_target"] = fs.n_starts, ft.n_starts
+        t["quality_source"], t["quality_target"] = row_quality(fs), row_quality(ft)  # benchmark row columns
         return res, t
 
     def __call__(self, src: Shape, tgt: Shape, **kw) -> np.ndarray:
         return self.match(src, tgt, **kw)[0].p2p_src_to_tgt
+
+
+def row_quality(fit) -> dict:
+    """A fit's quality figure and chosen frame as flat fields (the benchmark rows' ``quality_*`` columns)."""
+    o = fit.orientation or {}
+    extra = {k: o[k] for k in ("how", "up_axis", "tilt_deg", "yaw_deg", "unit") if k in o}
+    return {**fit.quality, **extra, "rotation": " ".join(f"{x:.6f}" for x in np.asarray(fit.rotation).ravel())}
+
+
+def describe_fit(who: str, fit) -> str:
+    """One line on what was decided for a shape and how well it fitted (``ifmatch match`` prints it)."""
+    o, q = fit.orientation or {}, fit.quality or {}
+    if not o:
+        return f"{who}: (no orientation record: a fit cached by an older version)"
+    off = ", ".join(f"{c:.4g}" for c in o["offset"])
+    how = {"search": "decided", "given": "given", "canonical": "taken as is (--canonical)"}.get(o["how"], o["how"])
+    line = (f"{who}: frame {how}: up {o['up_axis']} (tilt {o['tilt_deg']:.0f} deg), yaw {o['yaw_deg']:.0f} deg, "
+            f"{o['unit']} (height {o['height']:.4g}), offset ({off})")
+    if q:
+        line += (f"; fit quality: chamfer {q['chamfer_rel']:.4f} of the radius, {100 * q['unexplained']:.1f}% of "
+                 f"points unexplained" + (f", orientation margin {q['margin']:.2f}" if np.isfinite(q["margin"]) else ""))
+    return line
+
+
+def fit_warning(who: str, fit) -> str | None:
+    """The one-line warning of a poor fit (:func:`ifmatch.orient.is_poor`), or None."""
+    q = fit.quality or {}
+    if not q.get("poor"):
+        return None
+    return (f"warning: {who} fits poorly (chamfer {q['chamfer_rel']:.3f} of the radius, "
+            f"{100 * q['unexplained']:.0f}% of its points unexplained): do not trust its map; check its up axis "
+            f"and facing (--up/--yaw) or whether it is a human body at all")
 
 
 def dense_template_points(vertices: np.ndarray, faces: np.ndarray, n_subdiv: int) -> np.ndarray:

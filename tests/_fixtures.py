@@ -46,7 +46,9 @@ def quick_cfg(*overrides: str):
     machine changes nothing: the quick preset's 30 s per fit would cut fits short under load)."""
     from ifmatch.config import apply_overrides, get_preset
 
-    return apply_overrides(get_preset("quick"), ["train.max_minutes=none", "infer.time_budget_s=none", *overrides])
+    # canonical test bodies: no orientation search (ifmatch.orient; tests/test_orient.py runs it)
+    return apply_overrides(get_preset("quick"), ["train.max_minutes=none", "infer.time_budget_s=none",
+                                                 "infer.orient=canonical", *overrides])
 
 
 @pytest.fixture(scope="session")

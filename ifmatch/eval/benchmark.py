@@ -573,7 +573,8 @@ def _cli(args: argparse.Namespace) -> int:
     _check_method_names(names)
     plan = _plan_from_args(args)
     check_out_dir(args.out, plan)  # before the checkpoints load and long before the first fit
-    methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint, args.infer_overrides,
+    overrides = list(args.infer_overrides) + (["infer.orient=canonical"] if args.canonical else [])
+    methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint, overrides,
                                    cache_dir=args.out / "fits")
     for n in notes:
         print(f"note: {n}", file=sys.stderr)
@@ -640,6 +641,9 @@ def add_cli(subparsers: Any) -> None:
     p.add_argument("--set", dest="infer_overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="inference override for the learned matchers, e.g. --set infer.chamfer_trim=0.1 or "
                    "--set infer.time_budget_s=none (repeatable)")
+    p.add_argument("--canonical", action="store_true",
+                   help="the learned matchers take every file's frame as canonical (no orientation search; "
+                   "the maps of ifmatch <= 0.2)")
     p.add_argument("--fresh", action="store_true",
                    help="recompute every pair even if OUT/pairs holds it from an earlier run (fits in OUT/fits "
                    "are still reused: their cache key covers the checkpoint and config)")

@@ -93,7 +93,8 @@ def run_demo(out: Path, *, checkpoint: Path | None = None, variant: str = "noisy
 
     # no per-fit wall-time cap here: the demo's number must not depend on how loaded the machine is (under load
     # the preset's 60 s cap cut both fits short and the same command gave 7.72 instead of 3.43)
-    matcher = Matcher(checkpoint, overrides=["infer.time_budget_s=none"])
+    # the demo's bodies are made in the canonical frame: no orientation search (its map stays as it was)
+    matcher = Matcher(checkpoint, overrides=["infer.time_budget_s=none", "infer.orient=canonical"])
     res, timings = matcher.match(src, tgt, seed=0)
     p2p = res.p2p_src_to_tgt
     save_map(out / "map_source_to_target.txt", p2p)

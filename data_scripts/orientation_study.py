@@ -1,0 +1,320 @@
+"""Orientation study: which scoring rule tells the input's up axis and facing, measured (issue 12 items 1, 5).
+
+Bodies that the shipped model never saw (humans ``--family wide``: the shipped model was trained on the classic
+family) are written under file conventions drawn by ``ifmatch.data.openworld.random_transform`` (yaw 0-360,
+tilt <= 20 degrees, Y or Z up, m/cm/mm, offsets up to 2 m), one seeded transform per body. Per body, the
+search of :mod:`ifmatch.orient` is run step by step and every intermediate is cached on disk (resumable):
+
+- the coarse ranking of every hypothesis (the cost of rule ``coarse``);
+- short fits (``orient_steps`` Chamfer steps from the best retrieved latent) of the refined hypotheses (the
+  best ``orient_refine`` coarse ones and the best one's 180-degree partner), plus, for reference only, the
+  hypothesis nearest the truth ("oracle") and the file's own frame ("canonical": today's ``--canonical``);
+- each refined hypothesis' fitted energy (:func:`ifmatch.orient.fit_energies`), its fit-quality figure and
+  its deformed dense template in the file frame (for the maps).
+
+The report (``--report``) applies every rule of ``ifmatch.orient.RULES`` (and ``coarse``: the best coarse
+hypothesis unrefined) to the cached hypotheses: share of bodies within 30 degrees of the truth, front/back
+confusion (up right, facing off by more than 90 degrees), mean geodesic error x 100 of the maps of pairs
+(both bodies' short fits at the chosen hypotheses), and seconds per body. Rules are chosen on ``val``,
+reported on ``test``. It also calibrates the fit-quality warning on ``val`` (precision/recall on pairs
+over 15) and writes ``table.md``, ``table.json`` and ``figure.png``.
+
+Run (detached, resumable)::
+
+    python data_scripts/orientation_study.py --split val --n 12
+    python data_scripts/orientation_study.py --split test --n 20
+    python data_scripts/orientation_study.py --report
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ifmatch import orient
+from ifmatch.data.cache import atomic_save_npz, atomic_write
+from ifmatch.data.io import Shape, load_shape
+from ifmatch.data.openworld import random_transform
+from ifmatch.eval.geodesics import GeodesicDistances
+from ifmatch.eval.metrics import geodesic_error
+from ifmatch.match import Matcher, map_through_templates
+
+DATA = Path("/work/runs/data/humans_wide")
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "orientation"
+SEEDS = {"val": 101, "test": 202}
+FAST = ["infer.n_points=500", "infer.max_target_points=3000"]
+
+
+def bodies(split: str, n: int) -> list[str]:
+    sp = json.loads((DATA / "split.json").read_text())
+    names = sp["train"][:n] if split == "val" else sp["test"][:n]  # the shipped model saw none of them
+    return names
+
+
+def angle_errors(R: np.ndarray, R_file: np.ndarray) -> tuple[float, float, float]:
+    """(rotation error, up error, facing error) in degrees of a hypothesis ``R`` (file -> canonical)."""
+    E = R @ R_file  # identity when right (x_file = s R_file x_clean + o)
+    up = math.degrees(math.acos(np.clip(E[1, 1], -1, 1)))
+    f = E @ np.array([0.0, 0.0, 1.0])
+    face = math.degrees(math.acos(np.clip(f[2], -1, 1)))
+    return orient.rotation_angle_deg(E), up, face
+
+
+def study_body(matcher: Matcher, split: str, i: int, name: str, cache: Path) -> dict:
+    path = cache / f"{split}-{name}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    fitter = matcher.fitter
+    I = fitter.cfg.infer
+    clean = load_shape(DATA / "meshes" / f"{name}.ply")
+    tf = random_transform(np.random.default_rng([SEEDS[split], i]))
+    shape = Shape(vertices=tf.apply(clean.vertices), faces=clean.faces, name=name)
+    rng = np.random.default_rng([SEEDS[split], i, 7])
+    inp = fitter.prepare(shape, 0)
+    v = np.asarray(shape.vertices, np.float64)
+    t0 = time.perf_counter()
+    hyps = orient.hypotheses(v, I.orient_yaws, principal=I.orient_principal)
+    templates = orient.deformed_training_templates(fitter, rng)
+    coarse = orient.coarse_scores(fitter, v, hyps, templates, rng, n_latents=I.orient_latents)
+    t_coarse = time.perf_counter() - t0
+    picked = orient.pick_for_refinement(hyps, coarse, I.orient_refine)
+    errs = [angle_errors(h["rotation"], tf.rotation) for h in hyps]
+    oracle = int(np.argmin([e[0] for e in errs]))
+    hyps.append({"rotation": np.eye(3), "up": np.array([0.0, 1.0, 0.0]), "source": "file", "up_name": "file",
+                 "yaw": 0.0})
+    errs.append(angle_errors(np.eye(3), tf.rotation))
+    coarse = np.append(coarse, np.nan)
+    todo = list(dict.fromkeys(picked + [oracle, len(hyps) - 1]))
+    dense = fitter.dense
+    refined, latents = [], {}
+    for h in todo:
+        r = orient.refine(fitter, inp, hyps[h], templates, rng, steps=I.orient_steps)
+        with torch.no_grad():
+            d = fitter.model.deform(r["latent"][None], dense[None])[0].numpy().astype(np.float64)
+        tpl = r["normalisation"].invert(d @ hyps[h]["rotation"])
+        s = r["normalisation"].scale
+        e = r["energies"]
+        q = orient.fit_quality(v / s, tpl / s, e["chamfer"], float("nan"), I.outlier_threshold)
+        np.save(cache / f"{split}-{name}-h{h}.npy", tpl.astype(np.float32))
+        latents[h] = r["latent"]
+        refined.append({"h": h, "energies": e, "quality": q, "seconds": r["seconds"], "in_search": h in picked})
+    t_local0 = time.perf_counter()
+    best = min((r for r in refined if r["in_search"]),
+               key=lambda r: orient.rule_score(r["energies"], orient.DEFAULT_RULE))
+    R_loc = orient.local_grid(fitter, v, hyps[best["h"]]["rotation"], latents[best["h"]], rng)
+    t_local = time.perf_counter() - t_local0
+    out = {"name": name, "split": split, "transform": tf.to_json(), "t_coarse": t_coarse, "t_local": t_local,
+           "hyps": [{"up_name": h["up_name"], "yaw": h["yaw"], "source": h["source"], "err": errs[k][0],
+                     "up_err": errs[k][1], "face_err": errs[k][2], "coarse": float(coarse[k])}
+                    for k, h in enumerate(hyps)],
+           "picked": picked, "oracle": oracle, "canonical": len(hyps) - 1, "refined": refined,
+           "local": {"from": best["h"], "err_before": errs[best["h"]][0],
+                     "err_after": angle_errors(R_loc, tf.rotation)[0]}}
+    atomic_write(path, json.dumps(out, indent=1, default=float))
+    return out
+
+
+def run_split(split: str, n: int, cache: Path) -> None:
+    matcher = Matcher(overrides=FAST)
+    cache.mkdir(parents=True, exist_ok=True)
+    for i, name in enumerate(bodies(split, n)):
+        t = time.perf_counter()
+        rec = study_body(matcher, split, i, name, cache)
+        print(f"{split} {name}: {time.perf_counter() - t:.1f} s, oracle err {rec['hyps'][rec['oracle']]['err']:.1f}",
+              flush=True)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# report
+def choose(rec: dict, rule: str) -> int:
+    """The hypothesis a rule picks for one body."""
+    if rule == "coarse":
+        return rec["picked"][0]
+    if rule == "oracle":
+        return rec["oracle"]
+    if rule == "canonical":
+        return rec["canonical"]
+    cands = [r for r in rec["refined"] if r["in_search"]]
+    return min(cands, key=lambda r: orient.rule_score(r["energies"], rule))["h"]
+
+
+def pair_errors(recs: list[dict], chosen: list[int], cache: Path, geo: dict) -> list[float]:
+    out = []
+    n = len(recs)
+    for a in range(n):
+        for b in (a + 1, a + 3):
+            if b >= n and n < 4:
+                continue
+            b %= n
+            ra, rb = recs[a], recs[b]
+            tf_a = ra["transform"]
+            clean_b = load_shape(DATA / "meshes" / f"{rb['name']}.ply")
+            from ifmatch.data.openworld import FileTransform
+
+            va = FileTransform.from_json(tf_a).apply(load_shape(DATA / "meshes" / f"{ra['name']}.ply").vertices)
+            vb = FileTransform.from_json(rb["transform"]).apply(clean_b.vertices)
+            ta = np.load(cache / f"{ra['split']}-{ra['name']}-h{chosen[a]}.npy")
+            tb = np.load(cache / f"{rb['split']}-{rb['name']}-h{chosen[b]}.npy")
+            m = map_through_templates(va, ta.astype(np.float64), tb.astype(np.float64), vb)
+            if rb["name"] not in geo:
+                geo[rb["name"]] = GeodesicDistances(clean_b.vertices, clean_b.faces)
+            e = geodesic_error(m.p2p_src_to_tgt, np.arange(len(va)), geo[rb["name"]])
+            out.append((a, b, 100 * float(e.errors.mean())))
+    return out
+
+
+RULE_ORDER = ["canonical", "coarse", *orient.RULES, "oracle"]
+
+
+def load_split(cache: Path, split: str) -> list[dict]:
+    recs = [json.loads(p.read_text()) for p in sorted(cache.glob(f"{split}-*.json"))]
+    order = {n: i for i, n in enumerate(bodies(split, 10_000))}
+    return sorted(recs, key=lambda r: order[r["name"]])
+
+
+def rule_rows(recs: list[dict], cache: Path, geo: dict) -> tuple[list[dict], dict]:
+    rows, pairs_of = [], {}
+    for rule in RULE_ORDER:
+        ch = [choose(r, rule) for r in recs]
+        hy = [r["hyps"][c] for r, c in zip(recs, ch)]
+        pe = pair_errors(recs, ch, cache, geo)
+        pairs_of[rule] = pe
+        err = np.array([p[2] for p in pe])
+        if rule == "canonical":
+            sec = [0.0 for _ in recs]
+        elif rule == "coarse":
+            sec = [r["t_coarse"] for r in recs]
+        elif rule == "oracle":
+            sec = [float("nan") for _ in recs]
+        else:
+            sec = [r["t_coarse"] + sum(x["seconds"] for x in r["refined"] if x["in_search"]) for r in recs]
+        rows.append({"rule": rule, "n_bodies": len(recs), "within30": float(np.mean([h["err"] < 30 for h in hy])),
+                     "front_back": float(np.mean([h["up_err"] < 45 and h["face_err"] > 90 for h in hy])),
+                     "up_wrong": float(np.mean([h["up_err"] >= 45 for h in hy])),
+                     "mean_angle_err": float(np.mean([h["err"] for h in hy])), "n_pairs": len(err),
+                     "pair_error_x100": float(err.mean()), "pairs_over_15": float((err > 15).mean()),
+                     "seconds_per_body": float(np.mean(sec))})
+    return rows, pairs_of
+
+
+def calibrate(recs: list[dict], pairs: list[tuple], rule: str, grid=None) -> list[dict]:
+    """Precision / recall of the warning (either body of a pair poor) against pairs over 15, per threshold."""
+    q = []
+    for r in recs:
+        h = choose(r, rule)
+        q.append(next(x["quality"] for x in r["refined"] if x["h"] == h))
+    bad = np.array([p[2] > 15 for p in pairs])
+    out = []
+    grid = grid or [(u, c) for u in (0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2, 1.0)
+                    for c in (0.03, 0.04, 0.05, 0.06, 0.08, 10.0)]
+    for u, c in grid:
+        poor = [orient.is_poor(x, u, c) for x in q]
+        flag = np.array([poor[a] or poor[b] for a, b, _ in pairs])
+        tp = int((flag & bad).sum())
+        prec = tp / max(int(flag.sum()), 1)
+        rec = tp / max(int(bad.sum()), 1)
+        out.append({"max_unexplained": u, "max_chamfer": c, "flagged": int(flag.sum()), "bad": int(bad.sum()),
+                    "precision": prec, "recall": rec, "f1": 2 * prec * rec / max(prec + rec, 1e-12)})
+    return out
+
+
+def _md_table(rows: list[dict]) -> str:
+    head = ("| rule | bodies | within 30 deg | front/back | up wrong | mean angle err (deg) | pairs | "
+            "pair error x100 | pairs > 15 | s / body (search) |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    return head + "".join(
+        f"| {r['rule']} | {r['n_bodies']} | {r['within30']:.2f} | {r['front_back']:.2f} | {r['up_wrong']:.2f} | "
+        f"{r['mean_angle_err']:.1f} | {r['n_pairs']} | {r['pair_error_x100']:.2f} | {r['pairs_over_15']:.2f} | "
+        f"{r['seconds_per_body']:.1f} |\n" for r in rows)
+
+
+def report(cache: Path) -> int:
+    geo: dict = {}
+    res: dict = {}
+    for split in ("val", "test"):
+        recs = load_split(cache, split)
+        if not recs:
+            continue
+        rows, pairs_of = rule_rows(recs, cache, geo)
+        loc = [r["local"] for r in recs]
+        res[split] = {"rows": rows, "recs": recs, "pairs": pairs_of,
+                      "local": {"err_before": float(np.mean([x["err_before"] for x in loc])),
+                                "err_after": float(np.mean([x["err_after"] for x in loc])),
+                                "seconds": float(np.mean([r["t_local"] for r in recs]))}}
+    val = [r for r in res["val"]["rows"] if r["rule"] in orient.RULES]
+    best = max(val, key=lambda r: (r["within30"], -r["pair_error_x100"]))["rule"]
+    cal = calibrate(res["val"]["recs"], res["val"]["pairs"][best], best)
+    pick = max(cal, key=lambda c: (c["f1"], c["precision"]))
+    test_cal = None
+    if "test" in res:
+        test_cal = calibrate(res["test"]["recs"], res["test"]["pairs"][best], best,
+                             [(pick["max_unexplained"], pick["max_chamfer"])])[0]
+    lines = ["# Orientation study (data_scripts/orientation_study.py)", "",
+             "Bodies the shipped model never saw (humans, wide family) under random file conventions "
+             "(openworld.random_transform: yaw 0-360, tilt <= 20 deg, Y/Z up, m/cm/mm, offsets); short fits "
+             f"({FAST}, infer.orient_steps Chamfer steps) of each hypothesis. Rule chosen on val: **{best}**.", ""]
+    for split in ("val", "test"):
+        if split in res:
+            L = res[split]["local"]
+            lines += [f"## {split}", "", _md_table(res[split]["rows"]),
+                      f"Local grid (tilt/yaw +-16 deg, 8 deg steps) around the {orient.DEFAULT_RULE} choice: mean "
+                      f"rotation error {L['err_before']:.1f} -> {L['err_after']:.1f} deg, {L['seconds']:.1f} s/body.",
+                      ""]
+    lines += ["## Fit-quality warning (calibrated on val, pairs over 15 = bad)", "",
+              f"Chosen: unexplained > {pick['max_unexplained']} or chamfer_rel > {pick['max_chamfer']}: val precision "
+              f"{pick['precision']:.2f}, recall {pick['recall']:.2f} ({pick['flagged']} flagged, {pick['bad']} bad)."]
+    if test_cal:
+        lines.append(f"Test: precision {test_cal['precision']:.2f}, recall {test_cal['recall']:.2f} "
+                     f"({test_cal['flagged']} flagged, {test_cal['bad']} bad).")
+    OUT.mkdir(parents=True, exist_ok=True)
+    atomic_write(OUT / "table.md", "\n".join(lines) + "\n")
+    js = {s: {"rows": r["rows"], "local": r["local"], "pairs": r["pairs"]} for s, r in res.items()}
+    js.update({"chosen_rule": best, "warning": pick, "warning_test": test_cal, "calibration_grid": cal})
+    atomic_write(OUT / "table.json", json.dumps(js, indent=1, default=float))
+    figure(res, OUT / "figure.png")
+    print("\n".join(lines))
+    return 0
+
+
+def figure(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    w = 0.4
+    for k, split in enumerate(s for s in ("val", "test") if s in res):
+        rows = res[split]["rows"]
+        x = np.arange(len(rows)) + k * w
+        axes[0].bar(x, [r["within30"] for r in rows], w, label=split)
+        axes[1].bar(x, [r["pair_error_x100"] for r in rows], w, label=split)
+    for ax, t in zip(axes, ("share of bodies within 30 deg", "mean pair geodesic error x100")):
+        ax.set_xticks(np.arange(len(RULE_ORDER)) + w / 2, RULE_ORDER, rotation=60, ha="right", fontsize=8)
+        ax.set_title(t)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--split", choices=("val", "test"))
+    ap.add_argument("--n", type=int, default=12)
+    ap.add_argument("--cache", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "orientation")
+    ap.add_argument("--report", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    if a.report:
+        return report(a.cache)
+    run_split(a.split, a.n, a.cache)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
