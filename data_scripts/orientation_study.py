@@ -38,8 +38,7 @@ import numpy as np
 import torch
 
 from ifmatch import orient
-from ifmatch.data.cache import atomic_save_npz, atomic_write
-from ifmatch.data.io import Shape, load_shape
+from ifmatch.data.io import Shape, atomic_write_bytes, load_shape
 from ifmatch.data.openworld import random_transform
 from ifmatch.eval.geodesics import GeodesicDistances
 from ifmatch.eval.metrics import geodesic_error
@@ -90,7 +89,7 @@ def study_body(matcher: Matcher, split: str, i: int, name: str, cache: Path) -> 
                  "yaw": 0.0})
     errs.append(angle_errors(np.eye(3), tf.rotation))
     coarse = np.append(coarse, np.nan)
-    todo = list(dict.fromkeys(picked + [oracle, len(hyps) - 1]))
+    todo = list(picked)  # (oracle and canonical: angles only, no fits: the machine's budget)
     dense = fitter.dense
     refined, latents = [], {}
     for h in todo:
@@ -107,7 +106,7 @@ def study_body(matcher: Matcher, split: str, i: int, name: str, cache: Path) -> 
     t_local0 = time.perf_counter()
     best = min((r for r in refined if r["in_search"]),
                key=lambda r: orient.rule_score(r["energies"], orient.DEFAULT_RULE))
-    R_loc = orient.local_grid(fitter, v, hyps[best["h"]]["rotation"], latents[best["h"]], rng)
+    R_loc = orient.local_grid(fitter, v, hyps[best["h"]]["rotation"], latents[best["h"]], rng, n_step=1)
     t_local = time.perf_counter() - t_local0
     out = {"name": name, "split": split, "transform": tf.to_json(), "t_coarse": t_coarse, "t_local": t_local,
            "hyps": [{"up_name": h["up_name"], "yaw": h["yaw"], "source": h["source"], "err": errs[k][0],
@@ -116,14 +115,16 @@ def study_body(matcher: Matcher, split: str, i: int, name: str, cache: Path) -> 
            "picked": picked, "oracle": oracle, "canonical": len(hyps) - 1, "refined": refined,
            "local": {"from": best["h"], "err_before": errs[best["h"]][0],
                      "err_after": angle_errors(R_loc, tf.rotation)[0]}}
-    atomic_write(path, json.dumps(out, indent=1, default=float))
+    atomic_write_bytes(path, json.dumps(out, indent=1, default=float).encode())
     return out
 
 
-def run_split(split: str, n: int, cache: Path) -> None:
+def run_split(split: str, n: int, cache: Path, start: int = 0) -> None:
     matcher = Matcher(overrides=FAST)
     cache.mkdir(parents=True, exist_ok=True)
     for i, name in enumerate(bodies(split, n)):
+        if i < start:
+            continue
         t = time.perf_counter()
         rec = study_body(matcher, split, i, name, cache)
         print(f"{split} {name}: {time.perf_counter() - t:.1f} s, oracle err {rec['hyps'][rec['oracle']]['err']:.1f}",
@@ -159,8 +160,11 @@ def pair_errors(recs: list[dict], chosen: list[int], cache: Path, geo: dict) -> 
 
             va = FileTransform.from_json(tf_a).apply(load_shape(DATA / "meshes" / f"{ra['name']}.ply").vertices)
             vb = FileTransform.from_json(rb["transform"]).apply(clean_b.vertices)
-            ta = np.load(cache / f"{ra['split']}-{ra['name']}-h{chosen[a]}.npy")
-            tb = np.load(cache / f"{rb['split']}-{rb['name']}-h{chosen[b]}.npy")
+            fa = cache / f"{ra['split']}-{ra['name']}-h{chosen[a]}.npy"
+            fb = cache / f"{rb['split']}-{rb['name']}-h{chosen[b]}.npy"
+            if not (fa.exists() and fb.exists()):  # a hypothesis without a fit (oracle, canonical)
+                return []
+            ta, tb = np.load(fa), np.load(fb)
             m = map_through_templates(va, ta.astype(np.float64), tb.astype(np.float64), vb)
             if rb["name"] not in geo:
                 geo[rb["name"]] = GeodesicDistances(clean_b.vertices, clean_b.faces)
@@ -198,7 +202,8 @@ def rule_rows(recs: list[dict], cache: Path, geo: dict) -> tuple[list[dict], dic
                      "front_back": float(np.mean([h["up_err"] < 45 and h["face_err"] > 90 for h in hy])),
                      "up_wrong": float(np.mean([h["up_err"] >= 45 for h in hy])),
                      "mean_angle_err": float(np.mean([h["err"] for h in hy])), "n_pairs": len(err),
-                     "pair_error_x100": float(err.mean()), "pairs_over_15": float((err > 15).mean()),
+                     "pair_error_x100": float(err.mean()) if len(err) else float("nan"),
+                     "pairs_over_15": float((err > 15).mean()) if len(err) else float("nan"),
                      "seconds_per_body": float(np.mean(sec))})
     return rows, pairs_of
 
@@ -272,10 +277,10 @@ def report(cache: Path) -> int:
         lines.append(f"Test: precision {test_cal['precision']:.2f}, recall {test_cal['recall']:.2f} "
                      f"({test_cal['flagged']} flagged, {test_cal['bad']} bad).")
     OUT.mkdir(parents=True, exist_ok=True)
-    atomic_write(OUT / "table.md", "\n".join(lines) + "\n")
+    atomic_write_bytes(OUT / "table.md", ("\n".join(lines) + "\n").encode())
     js = {s: {"rows": r["rows"], "local": r["local"], "pairs": r["pairs"]} for s, r in res.items()}
     js.update({"chosen_rule": best, "warning": pick, "warning_test": test_cal, "calibration_grid": cal})
-    atomic_write(OUT / "table.json", json.dumps(js, indent=1, default=float))
+    atomic_write_bytes(OUT / "table.json", json.dumps(js, indent=1, default=float).encode())
     figure(res, OUT / "figure.png")
     print("\n".join(lines))
     return 0
@@ -306,13 +311,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--split", choices=("val", "test"))
     ap.add_argument("--n", type=int, default=12)
+    ap.add_argument("--start", type=int, default=0, help="first body index (split a split across processes)")
     ap.add_argument("--cache", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "orientation")
     ap.add_argument("--report", action="store_true")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     if a.report:
         return report(a.cache)
-    run_split(a.split, a.n, a.cache)
+    run_split(a.split, a.n, a.cache, a.start)
     return 0
 
 

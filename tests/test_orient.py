@@ -1,0 +1,225 @@
+"""Input conventions (ifmatch.orient): hypotheses, frame normalisation, the decision, overrides, fit quality."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from _fixtures import humans_dir, quick_cfg, quick_run, train_set  # noqa: F401
+from ifmatch import cli, orient
+from ifmatch.commands import orient_overrides
+from ifmatch.config import ORIENT_AXES, InferConfig, apply_overrides
+from ifmatch.data.io import Shape, load_map, load_shape, normalise, save_mesh
+from ifmatch.data.openworld import random_transform
+from ifmatch.errors import InputError
+from ifmatch.infer import Fitter
+from ifmatch.match import Matcher, template_of
+from ifmatch.train import load_model
+
+
+def _is_rotation(R):
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# hypotheses
+@pytest.mark.parametrize("axis", ORIENT_AXES)
+def test_up_to_y_takes_each_axis_up(axis):
+    R = orient.up_to_y(orient.axis_vector(axis))
+    _is_rotation(R)
+    np.testing.assert_allclose(R @ orient.axis_vector(axis), [0, 1, 0], atol=1e-12)
+
+
+def test_axis_names_are_checked():
+    assert orient.axis_vector("+Z").tolist() == [0, 0, 1]
+    with pytest.raises(InputError):
+        orient.axis_vector("w")
+    with pytest.raises(InputError):
+        InferConfig(orient_up="up")
+    with pytest.raises(InputError):
+        InferConfig(orient="maybe")
+
+
+def test_hypotheses_cover_every_up_axis_and_yaw():
+    pts = np.random.default_rng(0).normal(size=(200, 3)) * [1, 3, 0.5]
+    hyps = orient.hypotheses(pts, 12)
+    assert len(hyps) == (6 + 4) * 12
+    for h in hyps:
+        _is_rotation(h["rotation"])
+        np.testing.assert_allclose(h["rotation"] @ h["up"], [0, 1, 0], atol=1e-9)  # its up direction goes up
+    ups = {h["up_name"] for h in hyps if h["source"] == "axis"}
+    assert ups == set(ORIENT_AXES)
+    assert sorted({h["yaw"] for h in hyps}) == [30.0 * k for k in range(12)]
+
+
+def test_the_truth_of_random_file_conventions_is_near_a_hypothesis():
+    # any facing, Y/Z up, tilt <= 20 degrees: the grid's nearest rotation is within the 30-degree success
+    # radius (yaw half-step 15, tilt 20: at most 25 degrees)
+    rng = np.random.default_rng(1)
+    hyps = orient.hypotheses(np.eye(3), 12, principal=False)
+    worst = 0.0
+    for _ in range(60):
+        tf = random_transform(rng)
+        worst = max(worst, min(orient.rotation_angle_deg(h["rotation"] @ tf.rotation) for h in hyps))
+    assert worst <= 25.5
+
+
+def test_principal_axes_absorb_a_tilt():
+    # an elongated body tilted by 18 degrees: a principal-axis hypothesis is within a few degrees of the truth
+    rng = np.random.default_rng(2)
+    body = rng.normal(size=(2000, 3)) * [0.2, 0.9, 0.1]
+    tilt = orient._rot_x(18.0) @ orient.yaw_rotation(37.0)
+    pts = body @ tilt.T
+    hyps = orient.hypotheses(pts, 12)
+    best = min(orient.rotation_angle_deg(h["rotation"] @ tilt) for h in hyps if h["source"] == "pca")
+    best_axis = min(orient.rotation_angle_deg(h["rotation"] @ tilt) for h in hyps if h["source"] == "axis")
+    assert best < 8.0 < best_axis
+
+
+def test_frame_normalisation_is_the_bbox_of_the_rotated_shape():
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(300, 3)) * [0.3, 0.9, 0.2]
+    np.testing.assert_allclose(orient.frame_normalisation(v, np.eye(3)).centre, normalise(v)[1].centre)
+    assert orient.frame_normalisation(v, np.eye(3)).scale == normalise(v)[1].scale
+    tf = random_transform(rng)
+    R = tf.rotation.T  # the true file -> canonical rotation
+    n = orient.frame_normalisation(tf.apply(v), R)
+    x = n.apply(tf.apply(v)) @ R.T
+    np.testing.assert_allclose(0.5 * (x.min(0) + x.max(0)), 0, atol=1e-9)  # bbox-centred in the fitted frame
+    np.testing.assert_allclose(x, normalise(v)[0], atol=1e-9)  # unit, offset and rotation all undone
+    # the file-frame bbox would not be centred in the fitted frame
+    x_old = normalise(tf.apply(v))[0] @ R.T
+    assert np.abs(0.5 * (x_old.min(0) + x_old.max(0))).max() > 1e-3
+
+
+def test_describe_reads_the_conventions_back():
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(400, 3)) * [0.2, 0.5, 0.1] + [0, 0.9, 0]  # a 1.8 m tall blob, metres, Y up
+    v[:, 1] = np.clip(v[:, 1], 0.0, 1.8)
+    v[0, 1], v[1, 1] = 0.0, 1.8
+    Z = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # canonical -> Z up
+    f = 1000.0 * v @ Z.T + [5000, -200, 30]
+    R = orient.yaw_rotation(0) @ orient.up_to_y(np.array([0, 0, 1.0]))
+    n = orient.frame_normalisation(f, R)
+    d = orient.describe(R, f, n)
+    assert d["up_axis"] == "z" and d["tilt_deg"] == 0
+    assert d["unit"] == "1 unit = 1 mm" and d["height"] == pytest.approx(1800, rel=1e-6)
+    d2 = orient.describe(orient.yaw_rotation(90) @ R, f, n)
+    assert d2["up_axis"] == "z" and d2["yaw_deg"] == pytest.approx(90)
+
+
+def test_rule_scores_and_refinement_picks():
+    e = {"chamfer": 0.01, "sdf_abs": 0.02, "normal": float("nan"), "mahal": 1.0, "det": 0.1}
+    assert orient.rule_score(e, "chamfer") == pytest.approx(math.log(0.01))
+    # a NaN term (a point cloud's normals) counts 0
+    assert orient.rule_score(e, "chamfer+sdf+normal") == pytest.approx(math.log(0.01) + math.log(0.02))
+    hyps = orient.hypotheses(np.eye(3), 12, principal=False)
+    coarse = np.arange(len(hyps), dtype=float)
+    picked = orient.pick_for_refinement(hyps, coarse, 2)
+    assert picked[0] == 0
+    # the best one's partner (same up, facing + 180 degrees) is always refined
+    assert any(hyps[i]["up_name"] == hyps[0]["up_name"] and hyps[i]["yaw"] == 180.0 for i in picked)
+
+
+def test_given_orientation_and_the_cli_overrides():
+    assert orient_overrides(None, None, False) == []
+    assert orient_overrides("z", 90, False) == ["infer.orient_up=z", "infer.orient_yaw=90.0"]
+    assert orient_overrides(None, None, True) == ["infer.orient=canonical"]
+    cfg = apply_overrides(quick_cfg(), orient_overrides("-z", 45, False))
+    v = np.random.default_rng(0).normal(size=(50, 3))
+    inp = SimpleNamespace(shape=Shape(vertices=v), normalisation=None)
+    d = orient.decide(SimpleNamespace(cfg=cfg), inp, np.random.default_rng(0))
+    assert d.how == "given"
+    np.testing.assert_allclose(d.rotation @ [0, 0, -1.0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(d.rotation, orient.yaw_rotation(45) @ orient.up_to_y(np.array([0, 0, -1.0])))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# with a model
+@pytest.fixture(scope="module")
+def loaded(quick_run):
+    model, cfg, state = load_model(quick_run["ckpt"])
+    return model, cfg, template_of(state)
+
+
+@pytest.fixture(scope="module")
+def body(humans_dir):
+    name = json.loads((humans_dir / "split.json").read_text())["test"][0]
+    return load_shape(humans_dir / "meshes" / f"{name}.ply")
+
+
+def test_canonical_reproduces_the_fit_of_the_steps(loaded, body):
+    # --canonical runs exactly the steps of a fit as before the search existed: prepare, retrieve_starts,
+    # stage 1, stage 2, final_score, best start kept; the search's own stream leaves the fit's untouched
+    model, cfg, tpl = loaded
+    f = Fitter(model, apply_overrides(cfg, ["infer.orient=canonical"]), tpl)
+    res = f.fit(body, use_cache=False)
+    inp = f.prepare(body, seed=0)
+    best = None
+    for s in f.retrieve_starts(inp):
+        z1, _ = f.stage1(inp, s.latent, s.rotation)
+        z2, _ = f.stage2(inp, z1, s.rotation)
+        sc = f.final_score(inp, z2, s.rotation)
+        if best is None or sc < best[0]:
+            best = (sc, z2, s.rotation)
+    np.testing.assert_array_equal(res.template_deformed, f.template_in_input_frame(inp, best[1], best[2]))
+    np.testing.assert_array_equal(res.rotation, np.eye(3))
+    assert res.orientation["how"] == "canonical" and not math.isfinite(res.quality["margin"])
+    assert set(res.quality) >= {"chamfer_rel", "unexplained", "p95", "margin", "poor"}
+
+
+def test_search_records_its_hypotheses_and_is_cached(loaded, body, tmp_path):
+    model, cfg, tpl = loaded
+    f = Fitter(model, apply_overrides(cfg, ["infer.orient=search", "infer.orient_steps=3", "infer.orient_yaws=4"]),
+               tpl, cache_dir=tmp_path)
+    res = f.fit(body)
+    assert res.orientation["how"] == "search" and len(res.orientation["scores"]) >= 2
+    assert math.isfinite(res.quality["margin"]) and res.quality["margin"] >= 0
+    _ = [np.testing.assert_allclose(np.asarray(res.orientation["rotation"]), res.rotation)]
+    again = Fitter(model, f.cfg, tpl, cache_dir=tmp_path).fit(body)  # from the disk cache
+    assert again.orientation == json.loads(json.dumps(res.orientation)) and again.quality == res.quality
+
+
+def test_the_shipped_model_decides_a_rotated_body(body):
+    # the shipped model on a body in file conventions (Z up, millimetres, offset, a yaw): the decision is
+    # within 30 degrees of the truth, and the unit is read back
+    m = Matcher(overrides=["infer.stage1_steps=5", "infer.stage2_steps=10", "infer.n_restarts=1",
+                           "infer.orient_steps=30"])
+    c = body.vertices
+    tf = random_transform(np.random.default_rng(11))
+    tf = type(tf)(up=tf.up, unit="mm", scale=1000.0, offset=np.array([300.0, -50, 1200]), yaw_deg=tf.yaw_deg,
+                  tilt_deg=tf.tilt_deg, tilt_axis=tf.tilt_axis, rotation=tf.rotation)
+    shape = Shape(vertices=tf.apply(c), faces=body.faces, name="filed")
+    res = m.fit(shape)
+    assert orient.rotation_angle_deg(res.rotation @ tf.rotation) < 30
+    assert res.orientation["unit"] == "1 unit = 1 mm"
+
+
+def test_quality_warning_fires_on_a_random_cloud_and_not_on_a_body(body):
+    m = Matcher(overrides=["infer.stage1_steps=5", "infer.stage2_steps=30", "infer.n_restarts=1",
+                           "infer.orient=canonical"])
+    good = m.fit(Shape(vertices=body.vertices, faces=body.faces, name="body"))
+    cloud = np.random.default_rng(5).uniform(-0.8, 0.8, size=(1500, 3))
+    bad = m.fit(Shape(vertices=cloud, name="cloud"))
+    assert bad.quality["poor"] and not good.quality["poor"]
+    assert bad.quality["unexplained"] > 3 * good.quality["unexplained"]
+
+
+def test_cli_prints_the_decision_and_warns(body, humans_dir, tmp_path, capsys):
+    a = save_mesh(tmp_path / "a.ply", body.vertices * 100.0 @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T,
+                  body.faces)
+    b = tmp_path / "b.xyz"
+    np.savetxt(b, np.random.default_rng(6).uniform(-1, 1, size=(800, 3)))
+    fast = ["--set", "infer.stage1_steps=3", "--set", "infer.stage2_steps=5", "--set", "infer.n_restarts=1"]
+    assert cli.main(["match", str(a), str(b), "--out", str(tmp_path / "m.txt"), "--up", "z", "--yaw", "0",
+                     *fast]) == 0
+    cap = capsys.readouterr()
+    assert "source: frame given: up z (tilt 0 deg), yaw 0 deg, 1 unit = 1 cm" in cap.out
+    assert "warning: target fits poorly" in cap.err and "source fits poorly" not in cap.err
+    assert len(load_map(tmp_path / "m.txt")) == len(body.vertices)
