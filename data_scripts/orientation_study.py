@@ -82,37 +82,41 @@ def study_body(matcher: Matcher, split: str, i: int, name: str, cache: Path) -> 
     templates = orient.deformed_training_templates(fitter, rng)
     coarse = orient.coarse_scores(fitter, v, hyps, templates, rng, n_latents=I.orient_latents)
     t_coarse = time.perf_counter() - t0
-    picked = orient.pick_for_refinement(hyps, coarse, I.orient_refine)
     errs = [angle_errors(h["rotation"], tf.rotation) for h in hyps]
     oracle = int(np.argmin([e[0] for e in errs]))
     hyps.append({"rotation": np.eye(3), "up": np.array([0.0, 1.0, 0.0]), "source": "file", "up_name": "file",
                  "yaw": 0.0})
     errs.append(angle_errors(np.eye(3), tf.rotation))
-    coarse = np.append(coarse, np.nan)
-    todo = list(picked)  # (oracle and canonical: angles only, no fits: the machine's budget)
+    coarse_all = np.append(coarse, np.nan)
+    # the two rounds of the search, round 1 kept too (orient.two_rounds, which returns round 2 only)
+    first_idx = orient.pick_for_refinement(hyps[:-1], coarse, I.orient_refine, partners=2)
+    first: list = []
+    second = orient.two_rounds(fitter, inp, hyps[:-1], coarse, templates, rng, first_round=first)
     dense = fitter.dense
-    refined, latents = [], {}
-    for h in todo:
-        r = orient.refine(fitter, inp, hyps[h], templates, rng, steps=I.orient_steps)
+    refined = []
+    for r in first + second:
+        h = r["index"]
         with torch.no_grad():
             d = fitter.model.deform(r["latent"][None], dense[None])[0].numpy().astype(np.float64)
         tpl = r["normalisation"].invert(d @ hyps[h]["rotation"])
         s = r["normalisation"].scale
         e = r["energies"]
         q = orient.fit_quality(v / s, tpl / s, e["chamfer"], float("nan"), I.outlier_threshold)
-        np.save(cache / f"{split}-{name}-h{h}.npy", tpl.astype(np.float32))
-        latents[h] = r["latent"]
-        refined.append({"h": h, "energies": e, "quality": q, "seconds": r["seconds"], "in_search": h in picked})
+        np.save(cache / f"{split}-{name}-h{h}-r{r['round']}.npy", tpl.astype(np.float32))
+        refined.append({"h": h, "round": r["round"], "energies": e, "quality": q, "seconds": r["seconds"]})
     t_local0 = time.perf_counter()
-    best = min((r for r in refined if r["in_search"]),
-               key=lambda r: orient.rule_score(r["energies"], orient.DEFAULT_RULE))
-    R_loc = orient.local_grid(fitter, v, hyps[best["h"]]["rotation"], latents[best["h"]], rng, n_step=1)
+    best = min(second, key=lambda r: orient.rule_score(r["energies"], orient.DEFAULT_RULE))
+    R_loc = orient.local_grid(fitter, v, hyps[best["index"]]["rotation"], best["latent"], rng, n_step=1)
     t_local = time.perf_counter() - t_local0
+    best = {"h": best["index"]}
+    picked = first_idx
+    coarse = coarse_all
     out = {"name": name, "split": split, "transform": tf.to_json(), "t_coarse": t_coarse, "t_local": t_local,
            "hyps": [{"up_name": h["up_name"], "yaw": h["yaw"], "source": h["source"], "err": errs[k][0],
                      "up_err": errs[k][1], "face_err": errs[k][2], "coarse": float(coarse[k])}
                     for k, h in enumerate(hyps)],
            "picked": picked, "oracle": oracle, "canonical": len(hyps) - 1, "refined": refined,
+           "t_search": t_coarse + sum(x["seconds"] for x in refined),
            "local": {"from": best["h"], "err_before": errs[best["h"]][0],
                      "err_after": angle_errors(R_loc, tf.rotation)[0]}}
     atomic_write_bytes(path, json.dumps(out, indent=1, default=float).encode())
@@ -133,16 +137,17 @@ def run_split(split: str, n: int, cache: Path, start: int = 0) -> None:
 
 # ----------------------------------------------------------------------------------------------------------
 # report
-def choose(rec: dict, rule: str) -> int:
-    """The hypothesis a rule picks for one body."""
+def choose(rec: dict, rule: str) -> tuple[int, int]:
+    """(hypothesis, round of its fit) a rule picks for one body; round 0: no fit (oracle, canonical)."""
     if rule == "coarse":
-        return rec["picked"][0]
+        return rec["picked"][0], 1
     if rule == "oracle":
-        return rec["oracle"]
+        return rec["oracle"], 0
     if rule == "canonical":
-        return rec["canonical"]
-    cands = [r for r in rec["refined"] if r["in_search"]]
-    return min(cands, key=lambda r: orient.rule_score(r["energies"], rule))["h"]
+        return rec["canonical"], 0
+    rnd = 1 if rule.startswith("r1:") else 2
+    cands = [r for r in rec["refined"] if r["round"] == rnd]
+    return min(cands, key=lambda r: orient.rule_score(r["energies"], rule.removeprefix("r1:")))["h"], rnd
 
 
 def pair_errors(recs: list[dict], chosen: list[int], cache: Path, geo: dict) -> list[float]:
@@ -160,8 +165,8 @@ def pair_errors(recs: list[dict], chosen: list[int], cache: Path, geo: dict) -> 
 
             va = FileTransform.from_json(tf_a).apply(load_shape(DATA / "meshes" / f"{ra['name']}.ply").vertices)
             vb = FileTransform.from_json(rb["transform"]).apply(clean_b.vertices)
-            fa = cache / f"{ra['split']}-{ra['name']}-h{chosen[a]}.npy"
-            fb = cache / f"{rb['split']}-{rb['name']}-h{chosen[b]}.npy"
+            fa = cache / f"{ra['split']}-{ra['name']}-h{chosen[a][0]}-r{chosen[a][1]}.npy"
+            fb = cache / f"{rb['split']}-{rb['name']}-h{chosen[b][0]}-r{chosen[b][1]}.npy"
             if not (fa.exists() and fb.exists()):  # a hypothesis without a fit (oracle, canonical)
                 return []
             ta, tb = np.load(fa), np.load(fb)
@@ -173,7 +178,7 @@ def pair_errors(recs: list[dict], chosen: list[int], cache: Path, geo: dict) -> 
     return out
 
 
-RULE_ORDER = ["canonical", "coarse", *orient.RULES, "oracle"]
+RULE_ORDER = ["canonical", "coarse", "r1:chamfer", "r1:chamfer+normal", *orient.RULES, "oracle"]
 
 
 def load_split(cache: Path, split: str) -> list[dict]:
@@ -186,7 +191,7 @@ def rule_rows(recs: list[dict], cache: Path, geo: dict) -> tuple[list[dict], dic
     rows, pairs_of = [], {}
     for rule in RULE_ORDER:
         ch = [choose(r, rule) for r in recs]
-        hy = [r["hyps"][c] for r, c in zip(recs, ch)]
+        hy = [r["hyps"][c[0]] for r, c in zip(recs, ch)]
         pe = pair_errors(recs, ch, cache, geo)
         pairs_of[rule] = pe
         err = np.array([p[2] for p in pe])
@@ -196,8 +201,10 @@ def rule_rows(recs: list[dict], cache: Path, geo: dict) -> tuple[list[dict], dic
             sec = [r["t_coarse"] for r in recs]
         elif rule == "oracle":
             sec = [float("nan") for _ in recs]
+        elif rule.startswith("r1:"):
+            sec = [r["t_coarse"] + sum(x["seconds"] for x in r["refined"] if x["round"] == 1) for r in recs]
         else:
-            sec = [r["t_coarse"] + sum(x["seconds"] for x in r["refined"] if x["in_search"]) for r in recs]
+            sec = [r["t_search"] for r in recs]
         rows.append({"rule": rule, "n_bodies": len(recs), "within30": float(np.mean([h["err"] < 30 for h in hy])),
                      "front_back": float(np.mean([h["up_err"] < 45 and h["face_err"] > 90 for h in hy])),
                      "up_wrong": float(np.mean([h["up_err"] >= 45 for h in hy])),
@@ -212,8 +219,8 @@ def calibrate(recs: list[dict], pairs: list[tuple], rule: str, grid=None) -> lis
     """Precision / recall of the warning (either body of a pair poor) against pairs over 15, per threshold."""
     q = []
     for r in recs:
-        h = choose(r, rule)
-        q.append(next(x["quality"] for x in r["refined"] if x["h"] == h))
+        h, rnd = choose(r, rule)
+        q.append(next(x["quality"] for x in r["refined"] if x["h"] == h and x["round"] == rnd))
     bad = np.array([p[2] > 15 for p in pairs])
     out = []
     grid = grid or [(u, c) for u in (0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2, 1.0)
@@ -307,6 +314,34 @@ def figure(res: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def bench(n: int, out: Path) -> int:
+    """Seconds per shape of the default fit with the search and of ``--canonical`` fits, side by side.
+
+    For each of ``n`` test bodies, alternately: the default fit (``infer.orient=search``) of the body under its
+    file conventions, and the ``--canonical`` fit of the same body in the canonical frame (what today's fit
+    costs). Both with the default inference settings of the shipped model.
+    """
+    search, canon = Matcher(), Matcher(overrides=["infer.orient=canonical"])
+    rows = []
+    for i, name in enumerate(bodies("test", n)):
+        clean = load_shape(DATA / "meshes" / f"{name}.ply")
+        tf = random_transform(np.random.default_rng([SEEDS["test"], i]))
+        filed = Shape(vertices=tf.apply(clean.vertices), faces=clean.faces, name=name)
+        t0 = time.perf_counter()
+        rs = search.fitter.fit(filed, use_cache=False)
+        t1 = time.perf_counter()
+        rc = canon.fitter.fit(clean, use_cache=False)
+        t2 = time.perf_counter()
+        rows.append({"name": name, "search_total_s": t1 - t0, "search_orient_s": rs.timings["orient"],
+                     "canonical_total_s": t2 - t1, "err_deg": orient.rotation_angle_deg(rs.rotation @ tf.rotation),
+                     "quality_search": rs.quality, "quality_canonical": rc.quality})
+        print(json.dumps(rows[-1], default=float), flush=True)
+    r = {"rows": rows, "ratio_total": float(np.mean([x["search_total_s"] / x["canonical_total_s"] for x in rows]))}
+    atomic_write_bytes(out / "bench.json", json.dumps(r, indent=1, default=float).encode())
+    print("mean ratio (search / canonical)", r["ratio_total"])
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--split", choices=("val", "test"))
@@ -314,10 +349,14 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0, help="first body index (split a split across processes)")
     ap.add_argument("--cache", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "orientation")
     ap.add_argument("--report", action="store_true")
+    ap.add_argument("--bench", type=int, default=0, metavar="N", help="time N default fits against --canonical")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     if a.report:
         return report(a.cache)
+    if a.bench:
+        OUT.mkdir(parents=True, exist_ok=True)
+        return bench(a.bench, OUT)
     run_split(a.split, a.n, a.cache, a.start)
     return 0
 

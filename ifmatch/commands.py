@@ -120,7 +120,7 @@ def _add_match(sub) -> None:
                    help="override an inference setting, e.g. --set infer.rotation_search=true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--up", choices=ORIENT_AXES, default=None,
-                   help="the inputs' up axis (default: decided per shape by the model)")
+                   help="the inputs' up axis, e.g. --up z or --up=-z (default: decided per shape by the model)")
     p.add_argument("--yaw", type=float, default=None, metavar="DEG",
                    help="the inputs' facing about their up axis, degrees (default: decided per shape)")
     p.add_argument("--canonical", action="store_true",

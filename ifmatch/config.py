@@ -310,14 +310,17 @@ class InferConfig:
     orient_up: Optional[str] = None
     orient_yaw: Optional[float] = None
     # the search: facings per up direction, also the input's principal axes as up directions, training latents
-    # of the coarse ranking, hypotheses refined, Chamfer steps of each short fit, the scoring rule
+    # of the coarse ranking, hypotheses refined in round 1 (plus the 180-degree partners of the best two) and
+    # their Chamfer steps, hypotheses kept for round 2 (plus the best one's partner) and their steps, the rule
     # (ifmatch.orient.RULES), a finer local grid around the decision (tilt/yaw, Chamfer of the fitted template)
     orient_yaws: int = 12
     orient_principal: bool = True
     orient_latents: int = 32
-    orient_refine: int = 2
-    orient_steps: int = 60
-    orient_rule: str = "chamfer+sdf+normal"
+    orient_refine: int = 6
+    orient_first_steps: int = 15
+    orient_keep: int = 2
+    orient_steps: int = 45
+    orient_rule: str = "chamfer"
     orient_local: bool = False
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius
@@ -329,7 +332,7 @@ class InferConfig:
                                         "retrieval_points", "n_rotations", "time_budget_s", "outlier_threshold",
                                         "orient_yaws", "orient_latents", "orient_refine",
                                         "quality_max_unexplained", "quality_max_chamfer"))
-        _check_positive("infer", self, ("orient_steps",), allow_zero=True)
+        _check_positive("infer", self, ("orient_steps", "orient_first_steps", "orient_keep"), allow_zero=True)
         _check_choice("infer", "orient", self.orient, ("search", "canonical"))
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)

@@ -14,10 +14,10 @@ The decision comes from the model's own evidence, in three steps (:func:`decide`
 2. **Coarse ranking** (:func:`coarse_scores`): for every hypothesis, the best symmetric Chamfer between the
    input (in that frame) and the deformed templates of a fixed spread of training latents; cheap: the
    templates are deformed once, the rotations only turn the input.
-3. **Refinement and scoring** (:func:`refine`): the best few hypotheses, always with the facing turned by
-   180 degrees of the best one (a plain Chamfer confuses front and back: the calibration showed it), each
-   get a short Chamfer fit from their best retrieved latent, then the fitted energy (:func:`fit_energies`)
-   decides: both Chamfer directions, the SDF terms of Eq. 7 on the input (|f| on its points; the angle
+3. **Refinement and scoring** (:func:`two_rounds`, :func:`refine`): the best few hypotheses, always with the
+   facing turned by 180 degrees of the best ones (a plain Chamfer confuses front and back: the calibration
+   showed it), get short Chamfer fits from their best retrieved latents, in two rounds (the best of round 1
+   continue), then the fitted energy (:func:`fit_energies`) decides: both Chamfer directions, the SDF terms of Eq. 7 on the input (|f| on its points; the angle
    between the SDF gradient and the input's normals for a mesh), the latent's Mahalanobis distance to the
    training latents and the deformation's regularity. :func:`rule_score` combines them (the weights were
    chosen on validation bodies: ``data_scripts/orientation_study.py``, docs/results/orientation/).
@@ -60,7 +60,7 @@ RULES: dict[str, dict[str, float]] = {
     "chamfer+deform": {"log_chamfer": 1.0, "log_det": 1.0},
     "all": {"log_chamfer": 1.0, "log_sdf_abs": 1.0, "log_normal": 1.0, "mahal": 0.1, "log_det": 1.0},
 }
-DEFAULT_RULE = "chamfer+sdf+normal"
+DEFAULT_RULE = "chamfer"  # InferConfig.orient_rule's default
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -316,12 +316,14 @@ def short_fitter(fitter, steps: int, n_points: int = 500, max_target_points: int
     return f2
 
 
-def refine(fitter, inp, hyp: dict, templates: torch.Tensor, rng: np.random.Generator, *, steps: int = 60) -> dict:
+def refine(fitter, inp, hyp: dict, templates: torch.Tensor, rng: np.random.Generator, *, steps: int = 60,
+           z0: torch.Tensor | None = None) -> dict:
     """A short fit of one hypothesis and its fitted energy.
 
     The input is normalised in the hypothesis' frame, the best training latent there is retrieved (Chamfer
     against ``templates``, :func:`deformed_training_templates`), refined by ``steps`` Chamfer steps (``Fitter.stage2``), and scored by
-    :func:`fit_energies`. Returns the hypothesis with ``latent``, ``energies``, ``normalisation``, ``seconds``.
+    :func:`fit_energies`; with ``z0`` (a latent of an earlier round) the steps continue from it instead.
+    Returns the hypothesis with ``latent``, ``energies``, ``normalisation``, ``seconds``.
     """
     t0 = time.perf_counter()
     R = np.asarray(hyp["rotation"], np.float64)
@@ -330,18 +332,22 @@ def refine(fitter, inp, hyp: dict, templates: torch.Tensor, rng: np.random.Gener
     h_inp = replace(inp, points=norm.apply(v), normalisation=norm, rotations=[R], rng=rng, t0=t0, deadline=None,
                     cuts=[], _samples={})
     f2 = short_fitter(fitter, steps)
-    sub = v[rng.choice(len(v), min(384, len(v)), replace=False)]
-    with torch.no_grad():
-        c = batched_chamfer(templates, _input_in_frame(v, sub, R))
-    j = int(torch.argmin(c))
-    z, hist = f2.stage2(h_inp, fitter.train_latents[j].clone(), R)
+    if z0 is None:
+        sub = v[rng.choice(len(v), min(384, len(v)), replace=False)]
+        with torch.no_grad():
+            c = batched_chamfer(templates, _input_in_frame(v, sub, R))
+        j = int(torch.argmin(c))
+        z0, c0 = fitter.train_latents[j].clone(), float(c[j])
+    else:
+        j, c0 = -1, float("nan")
+    z, hist = f2.stage2(h_inp, z0, R)
     pts = h_inp.rotated(R)
     normals = None
     if inp.shape.is_mesh:
         normals = _vertex_normals(v, inp.shape.faces) @ R.T
     e = fit_energies(fitter, pts, normals, z, rng)
     return {**hyp, "latent": z.detach().clone(), "energies": e, "normalisation": norm,
-            "retrieval_chamfer": float(c[j]), "retrieved": j, "steps": len(hist), "seconds": time.perf_counter() - t0}
+            "retrieval_chamfer": c0, "retrieved": j, "steps": len(hist), "seconds": time.perf_counter() - t0}
 
 
 def _partner(hyps: list[dict], h: int) -> int:
@@ -351,8 +357,10 @@ def _partner(hyps: list[dict], h: int) -> int:
     return min(same, key=lambda i: abs(((hyps[i]["yaw"] - target) + 180.0) % 360.0 - 180.0))
 
 
-def pick_for_refinement(hyps: list[dict], coarse: np.ndarray, k: int, min_angle: float = 40.0) -> list[int]:
-    """The ``k`` best coarse hypotheses at least ``min_angle`` degrees apart, plus the best one's partner."""
+def pick_for_refinement(hyps: list[dict], coarse: np.ndarray, k: int, min_angle: float = 40.0,
+                        partners: int = 1) -> list[int]:
+    """The ``k`` best hypotheses (lowest ``coarse``) at least ``min_angle`` degrees apart, plus the 180-degree
+    partners (:func:`_partner`) of the best ``partners`` of them."""
     order = np.argsort(coarse, kind="stable")
     chosen: list[int] = []
     for i in order:
@@ -361,9 +369,10 @@ def pick_for_refinement(hyps: list[dict], coarse: np.ndarray, k: int, min_angle:
         R = hyps[i]["rotation"]
         if all(rotation_angle_deg(R @ hyps[j]["rotation"].T) >= min_angle for j in chosen):
             chosen.append(int(i))
-    p = _partner(hyps, chosen[0])
-    if all(rotation_angle_deg(hyps[p]["rotation"] @ hyps[j]["rotation"].T) >= min_angle for j in chosen):
-        chosen.append(p)
+    for b in list(chosen[:partners]):
+        p = _partner(hyps, b)
+        if all(rotation_angle_deg(hyps[p]["rotation"] @ hyps[j]["rotation"].T) >= min_angle for j in chosen):
+            chosen.append(p)
     return chosen
 
 
@@ -404,6 +413,35 @@ def _rot_z(deg: float) -> np.ndarray:
     a = math.radians(deg)
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def two_rounds(fitter, inp, hyps: list[dict], coarse: np.ndarray, templates: torch.Tensor,
+               rng: np.random.Generator, first_round: list | None = None) -> list[dict]:
+    """Successive halving of the hypotheses by short fits (``infer.orient_*``); returns the last round's.
+
+    Round 1: the ``orient_refine`` best coarse hypotheses (40 degrees apart) and the partners of the best two
+    get ``orient_first_steps`` Chamfer steps each. Round 2: the ``orient_keep`` best of them under the rule,
+    and the partner of the best, continue for ``orient_steps`` steps. Each result carries its ``coarse``,
+    ``round`` and rule ``score``; ``first_round``, a list, receives round 1's.
+    """
+    I = fitter.cfg.infer
+
+    def run(i, steps, z0=None, rnd=1):
+        r = refine(fitter, inp, hyps[i], templates, rng, steps=steps, z0=z0)
+        r.update(index=i, coarse=float(coarse[i]), round=rnd, score=rule_score(r["energies"], I.orient_rule))
+        return r
+
+    first = {i: run(i, I.orient_first_steps) for i in pick_for_refinement(hyps, coarse, I.orient_refine,
+                                                                           partners=2)}
+    if first_round is not None:
+        first_round.extend(first.values())
+    if I.orient_keep >= len(first) or I.orient_steps <= 0:
+        return list(first.values())
+    ranked = sorted(first, key=lambda i: first[i]["score"])
+    keep = pick_for_refinement(hyps, np.array([first[i]["score"] if i in first else np.inf
+                                               for i in range(len(hyps))]), I.orient_keep, partners=1)
+    keep = [i for i in keep if i in first] or ranked[:1]
+    return [run(i, I.orient_steps, first[i]["latent"], 2) for i in keep]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -451,13 +489,7 @@ def decide(fitter, inp, rng: np.random.Generator) -> Decision:
     hyps = hypotheses(v, I.orient_yaws, principal=I.orient_principal)
     templates = deformed_training_templates(fitter, rng)
     coarse = coarse_scores(fitter, v, hyps, templates, rng, n_latents=I.orient_latents)
-    picked = pick_for_refinement(hyps, coarse, I.orient_refine)
-    refined = []
-    for i in picked:
-        r = refine(fitter, inp, hyps[i], templates, rng, steps=I.orient_steps)
-        r["coarse"] = float(coarse[i])
-        r["score"] = rule_score(r["energies"], I.orient_rule)
-        refined.append(r)
+    refined = two_rounds(fitter, inp, hyps, coarse, templates, rng)
     order = sorted(range(len(refined)), key=lambda j: refined[j]["score"])
     best = refined[order[0]]
     R = best["rotation"]
@@ -465,7 +497,7 @@ def decide(fitter, inp, rng: np.random.Generator) -> Decision:
         R = local_grid(fitter, v, R, best["latent"], rng)
     margin = refined[order[1]]["score"] - best["score"] if len(order) > 1 else float("nan")
     scores = [{"up": [round(float(a), 4) for a in r["up"]], "up_name": r["up_name"], "yaw": r["yaw"],
-               "coarse": r["coarse"], "score": r["score"], **r["energies"]} for r in refined]
+               "coarse": r["coarse"], "round": r["round"], "score": r["score"], **r["energies"]} for r in refined]
     return Decision(R, frame_normalisation(v, R), "search", scores=scores, margin=float(margin),
                     seconds=time.perf_counter() - t0)
 

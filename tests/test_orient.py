@@ -176,10 +176,15 @@ def test_canonical_reproduces_the_fit_of_the_steps(loaded, body):
 
 def test_search_records_its_hypotheses_and_is_cached(loaded, body, tmp_path):
     model, cfg, tpl = loaded
-    f = Fitter(model, apply_overrides(cfg, ["infer.orient=search", "infer.orient_steps=3", "infer.orient_yaws=4"]),
+    f = Fitter(model, apply_overrides(cfg, ["infer.orient=search", "infer.orient_steps=3", "infer.orient_yaws=4",
+                                            "infer.orient_first_steps=2", "infer.orient_refine=3"]),
                tpl, cache_dir=tmp_path)
     res = f.fit(body)
-    assert res.orientation["how"] == "search" and len(res.orientation["scores"]) >= 2
+    # round 2: the 2 kept and the best one's partner (unless it is one of them)
+    assert res.orientation["how"] == "search" and len(res.orientation["scores"]) in (2, 3)
+    assert {s["round"] for s in res.orientation["scores"]} == {2}
+    best = min(res.orientation["scores"], key=lambda s: s["score"])
+    np.testing.assert_allclose(best["up"], np.asarray(res.orientation["rotation"]).T @ [0, 1, 0], atol=1e-3)
     assert math.isfinite(res.quality["margin"]) and res.quality["margin"] >= 0
     _ = [np.testing.assert_allclose(np.asarray(res.orientation["rotation"]), res.rotation)]
     again = Fitter(model, f.cfg, tpl, cache_dir=tmp_path).fit(body)  # from the disk cache
@@ -189,8 +194,7 @@ def test_search_records_its_hypotheses_and_is_cached(loaded, body, tmp_path):
 def test_the_shipped_model_decides_a_rotated_body(body):
     # the shipped model on a body in file conventions (Z up, millimetres, offset, a yaw): the decision is
     # within 30 degrees of the truth, and the unit is read back
-    m = Matcher(overrides=["infer.stage1_steps=5", "infer.stage2_steps=10", "infer.n_restarts=1",
-                           "infer.orient_steps=30"])
+    m = Matcher(overrides=["infer.stage1_steps=5", "infer.stage2_steps=10", "infer.n_restarts=1"])
     c = body.vertices
     tf = random_transform(np.random.default_rng(11))
     tf = type(tf)(up=tf.up, unit="mm", scale=1000.0, offset=np.array([300.0, -50, 1200]), yaw_deg=tf.yaw_deg,
