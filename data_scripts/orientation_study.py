@@ -39,7 +39,7 @@ import torch
 
 from ifmatch import orient
 from ifmatch.data.io import Shape, atomic_write_bytes, load_shape
-from ifmatch.data.openworld import random_transform
+from ifmatch.data.openworld import FileTransform, random_transform
 from ifmatch.eval.geodesics import GeodesicDistances
 from ifmatch.eval.metrics import geodesic_error
 from ifmatch.match import Matcher, map_through_templates
@@ -161,8 +161,6 @@ def pair_errors(recs: list[dict], chosen: list[int], cache: Path, geo: dict) -> 
             ra, rb = recs[a], recs[b]
             tf_a = ra["transform"]
             clean_b = load_shape(DATA / "meshes" / f"{rb['name']}.ply")
-            from ifmatch.data.openworld import FileTransform
-
             va = FileTransform.from_json(tf_a).apply(load_shape(DATA / "meshes" / f"{ra['name']}.ply").vertices)
             vb = FileTransform.from_json(rb["transform"]).apply(clean_b.vertices)
             fa = cache / f"{ra['split']}-{ra['name']}-h{chosen[a][0]}-r{chosen[a][1]}.npy"
@@ -211,6 +209,8 @@ def rule_rows(recs: list[dict], cache: Path, geo: dict) -> tuple[list[dict], dic
                      "mean_angle_err": float(np.mean([h["err"] for h in hy])), "n_pairs": len(err),
                      "pair_error_x100": float(err.mean()) if len(err) else float("nan"),
                      "pairs_over_15": float((err > 15).mean()) if len(err) else float("nan"),
+                     "pair_error_both_right": float(np.mean([p[2] for p in pe if hy[p[0]]["err"] < 30
+                                                             and hy[p[1]]["err"] < 30] or [np.nan])),
                      "seconds_per_body": float(np.mean(sec))})
     return rows, pairs_of
 
@@ -238,11 +238,12 @@ def calibrate(recs: list[dict], pairs: list[tuple], rule: str, grid=None) -> lis
 
 def _md_table(rows: list[dict]) -> str:
     head = ("| rule | bodies | within 30 deg | front/back | up wrong | mean angle err (deg) | pairs | "
-            "pair error x100 | pairs > 15 | s / body (search) |\n|---|---|---|---|---|---|---|---|---|---|\n")
+            "pair error x100 | pairs > 15 | pair error, both right | s / body (search) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     return head + "".join(
         f"| {r['rule']} | {r['n_bodies']} | {r['within30']:.2f} | {r['front_back']:.2f} | {r['up_wrong']:.2f} | "
         f"{r['mean_angle_err']:.1f} | {r['n_pairs']} | {r['pair_error_x100']:.2f} | {r['pairs_over_15']:.2f} | "
-        f"{r['seconds_per_body']:.1f} |\n" for r in rows)
+        f"{r['pair_error_both_right']:.2f} | {r['seconds_per_body']:.1f} |\n" for r in rows)
 
 
 def report(cache: Path) -> int:

@@ -437,11 +437,11 @@ def two_rounds(fitter, inp, hyps: list[dict], coarse: np.ndarray, templates: tor
         first_round.extend(first.values())
     if I.orient_keep >= len(first) or I.orient_steps <= 0:
         return list(first.values())
-    ranked = sorted(first, key=lambda i: first[i]["score"])
     keep = pick_for_refinement(hyps, np.array([first[i]["score"] if i in first else np.inf
                                                for i in range(len(hyps))]), I.orient_keep, partners=1)
-    keep = [i for i in keep if i in first] or ranked[:1]
-    return [run(i, I.orient_steps, first[i]["latent"], 2) for i in keep]
+    # a kept hypothesis that round 1 did not fit (the partner of its best) starts from its retrieved latent
+    return [run(i, I.orient_steps, first[i]["latent"], 2) if i in first
+            else run(i, I.orient_first_steps + I.orient_steps, None, 2) for i in keep]
 
 
 # ----------------------------------------------------------------------------------------------------------
