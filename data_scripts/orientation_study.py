@@ -284,6 +284,13 @@ def report(cache: Path) -> int:
     if test_cal:
         lines.append(f"Test: precision {test_cal['precision']:.2f}, recall {test_cal['recall']:.2f} "
                      f"({test_cal['flagged']} flagged, {test_cal['bad']} bad).")
+    if (OUT / "bench.json").exists():
+        B = json.loads((OUT / "bench.json").read_text())
+        lines += ["", "## Seconds per shape, default fit with the search vs --canonical (bench.json, side by side)", ""]
+        lines += [f"- {r['name']}: search {r['search_total_s']:.0f} s (of which the orientation search "
+                  f"{r['search_orient_s']:.0f} s), --canonical on the clean body {r['canonical_total_s']:.0f} s; "
+                  f"decision error {r['err_deg']:.0f} deg" for r in B["rows"]]
+        lines.append(f"- mean ratio {B['ratio_total']:.2f}")
     OUT.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(OUT / "table.md", ("\n".join(lines) + "\n").encode())
     js = {s: {"rows": r["rows"], "local": r["local"], "pairs": r["pairs"]} for s, r in res.items()}

@@ -312,7 +312,8 @@ class InferConfig:
     # the search: facings per up direction, also the input's principal axes as up directions, training latents
     # of the coarse ranking, hypotheses refined in round 1 (plus the 180-degree partners of the best two) and
     # their Chamfer steps, hypotheses kept for round 2 (plus the best one's partner) and their steps, the rule
-    # (ifmatch.orient.RULES), a finer local grid around the decision (tilt/yaw, Chamfer of the fitted template)
+    # (ifmatch.orient.RULES; "chamfer" was chosen on validation bodies), a finer local grid around the decision
+    # (tilt/yaw by the Chamfer of the fitted template: it did not help in the study, so off)
     orient_yaws: int = 12
     orient_principal: bool = True
     orient_latents: int = 32
@@ -323,9 +324,10 @@ class InferConfig:
     orient_rule: str = "chamfer"
     orient_local: bool = False
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
-    # from the fitted template, and the RMS Chamfer relative to the shape's radius
-    quality_max_unexplained: float = 0.1
-    quality_max_chamfer: float = 0.05
+    # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
+    # bodies: docs/results/orientation/table.md)
+    quality_max_unexplained: float = 0.2
+    quality_max_chamfer: float = 0.08
 
     def __post_init__(self) -> None:
         _check_positive("infer", self, ("stage1_lr", "stage2_lr", "n_points", "max_target_points", "n_restarts",
