@@ -64,7 +64,7 @@ def _check_fit(res, shape, template, cfg):
     assert 1 <= len(h1) <= cfg.infer.stage1_steps and 1 <= len(h2) <= cfg.infer.stage2_steps
     assert h2[-1] < h2[0], "stage-2 Chamfer did not decrease"
     assert min(h1) < h1[0]
-    assert set(res.timings) == {"init", "stage1", "stage2"}
+    assert set(res.timings) == {"orient", "init", "stage1", "stage2"}
     assert 1 <= res.n_starts <= cfg.infer.n_restarts and 0 <= res.start < res.n_starts
     # the deformed template lies on the input, in the input's frame: Chamfer below the shape's size (the quick
     # model is weak) and below that of the undeformed template placed in the same frame

@@ -209,12 +209,12 @@ def test_the_shipped_model_decides_a_rotated_body(body):
 
 
 def test_quality_warning_fires_on_a_random_cloud_and_not_on_a_body(body):
-    m = Matcher(overrides=["infer.stage1_steps=20", "infer.stage2_steps=80", "infer.n_restarts=1",
-                           "infer.orient=canonical"])
+    # the default step budget (the warning's thresholds are for real fits), one start
+    m = Matcher(overrides=["infer.n_restarts=1", "infer.orient=canonical"])
     good = m.fit(Shape(vertices=body.vertices, faces=body.faces, name="body"))
     cloud = np.random.default_rng(5).uniform(-0.8, 0.8, size=(1500, 3))
     bad = m.fit(Shape(vertices=cloud, name="cloud"))
-    assert bad.quality["poor"] and not good.quality["poor"]
+    assert bad.quality["poor"] and not good.quality["poor"], (bad.quality, good.quality)
     assert bad.quality["unexplained"] > 3 * good.quality["unexplained"]
 
 
