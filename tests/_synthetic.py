@@ -94,5 +94,5 @@ def regression_config(loss: str = "paper"):
                           num_threads=1, max_steps=3),
         infer=InferConfig(stage1_steps=6, stage1_lr=1e-3, stage2_steps=6, stage2_lr=1e-3, patience=0,
                           n_points=128, max_target_points=2000, retrieval_points=64, n_restarts=2, n_rotations=4,
-                          dense_template_subdiv=0),
+                          dense_template_subdiv=0, orient="canonical"),  # the frame as given, as then
     )
