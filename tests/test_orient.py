@@ -12,14 +12,14 @@ import torch
 
 from _fixtures import humans_dir, quick_cfg, quick_run, train_set  # noqa: F401
 from ifmatch import cli, orient
+from ifmatch.checkpoint import load_model, template_of
 from ifmatch.commands import orient_overrides
 from ifmatch.config import ORIENT_AXES, InferConfig, apply_overrides
 from ifmatch.data.io import Shape, load_map, load_shape, normalise, save_mesh
 from ifmatch.data.openworld import random_transform
 from ifmatch.errors import InputError
 from ifmatch.infer import Fitter
-from ifmatch.match import Matcher, template_of
-from ifmatch.train import load_model
+from ifmatch.match import Matcher
 
 
 def _is_rotation(R):
