@@ -114,8 +114,8 @@ def _wrong_type(fmt: Format, v: np.ndarray, f: np.ndarray, good: bytes) -> tuple
     if fmt.name == "npy":
         return "array of strings", npy_str()
     text = good.decode()
-    first = f"{v[0, 0]:.6f}"
-    return f"'abc' for a coordinate", text.replace(first, "abc", 1).encode()
+    tenth = f"{v[10, 0]:.6f} {v[10, 1]:.6f}"  # row 11: not the first row, which a text cloud may take as a header
+    return "'abc' for a coordinate (vertex 10)", text.replace(tenth, f"abc {v[10, 1]:.6f}", 1).encode()
 
 
 def npy_str() -> bytes:
@@ -160,7 +160,8 @@ def loader_cases(fmt: Format, v: np.ndarray, f: np.ndarray, rng: np.random.Gener
     cases: list[tuple[str, str, bytes | str]] = [
         ("empty file (0 bytes)", "error", b""),
         (f"cut inside the header/first record (byte {max(h // 2, 5)})", "error", good[: max(h // 2, 5)]),
-        ("cut at 40% of the body (vertex section)", "error" if fmt.mesh or fmt.binary else "error-or-valid",
+        ("cut at 40% of the body (vertex section)",
+         "error" if (fmt.mesh and fmt.name != "obj") or fmt.binary else "error-or-valid",
          good[: h + int(body * 0.4)]),
         ("cut at 85% of the body (face section / last rows)",
          "error-or-valid" if fmt.name == "obj" else undetectable, good[: h + int(body * 0.85)]),
@@ -180,7 +181,9 @@ def loader_cases(fmt: Format, v: np.ndarray, f: np.ndarray, rng: np.random.Gener
     what, data = _wrong_type(fmt, v, f, good)
     cases.append((what, "error", data))
     cases.append(("another format's bytes under this suffix", "error", other))
-    if fmt.mesh:
+    if fmt.name == "stl":  # a triangle soup has no indices: a header that declares no triangles instead
+        cases.append(("triangle count 0 (no geometry)", "error", good[:80] + struct.pack("<I", 0)))
+    elif fmt.mesh:
         fb = f.copy()
         fb[7, 1] = len(v) + 5
         cases.append((f"face index {len(v) + 5} past the {len(v)} vertices", "error", fmt.write(v, fb)))

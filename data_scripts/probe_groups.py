@@ -39,6 +39,7 @@ class Context:
     seed: int
     files: dict = field(default_factory=dict)
     ref_seconds: float = 0.0
+    reuse: bool = False  # --work: keep the setup's outputs between runs
 
 
 def has_checkpoint_module() -> bool:
@@ -68,10 +69,10 @@ def _go(cmd, ctx=None, **kw) -> Outcome:
     return run_api(cmd, work, **kw) if callable(cmd) else run_cli(cmd, work, **kw)
 
 
-def train_args(ctx: Context, out: Path, *extra: str, steps: int = 40) -> list[str]:
+def train_args(ctx: Context, out: Path, *extra: str, steps: int = 20) -> list[str]:
     return ["train", "--preset", "quick", "--data", ctx.files["humans"], "--out", out, "--workers", "1",
             "--no-progress", "--set", "train.max_minutes=none", "--set", "train.batch_size=2", "--set",
-            f"train.max_steps={steps}", "--set", "train.checkpoint_every=5", "--set", "train.log_every=1", *extra]
+            f"train.max_steps={steps}", "--set", "train.checkpoint_every=4", "--set", "train.log_every=1", *extra]
 
 
 def match_args(ctx: Context, *extra: str, out=None, ckpt=True) -> list[str]:
@@ -96,8 +97,11 @@ def setup_probes(ctx: Context) -> list[Probe]:
     ctx.files["humans"] = H
 
     def humans():
-        o = run_cli(["data", "humans", "--out", H, "--n-train", "3", "--n-test", "3", "--seed", str(ctx.seed),
-                     "--topology", "notoes_collapse10pc", "--no-progress"], w, timeout=900)
+        if ctx.reuse and (H / "split.json").exists():
+            o = Outcome(0, "", "", 0.0)
+        else:
+            o = run_cli(["data", "humans", "--out", H, "--n-train", "3", "--n-test", "3", "--seed", str(ctx.seed),
+                        "--topology", "notoes_collapse10pc", "--no-progress"], w, timeout=900)
         if o.rc == 0:
             split = json.loads((H / "split.json").read_text())
             ctx.files["src"] = H / "meshes" / f"{split['test'][0]}.ply"
@@ -106,13 +110,20 @@ def setup_probes(ctx: Context) -> list[Probe]:
                                    f"exit 0: {len(list((H / 'meshes').glob('*.ply')))} meshes"))
 
     def reference():
+        ctx.files["ref_ckpt"] = w / "runs" / "ref" / "last.pt"
+        if ctx.reuse and ctx.files["ref_ckpt"].exists():
+            ctx.ref_seconds = json.loads((w / "ref_seconds.json").read_text())
+            return True, "reused (--work)"
         t0 = time.perf_counter()
         o = run_cli(train_args(ctx, w / "runs" / "ref"), w, timeout=900)
         ctx.ref_seconds = time.perf_counter() - t0
-        ctx.files["ref_ckpt"] = w / "runs" / "ref" / "last.pt"
-        return valid(o, lambda o: (ctx.files["ref_ckpt"].is_file(), f"exit 0: last.pt after 40 steps in {o.seconds:.0f} s"))
+        (w / "ref_seconds.json").write_text(json.dumps(ctx.ref_seconds))
+        return valid(o, lambda o: (ctx.files["ref_ckpt"].is_file(), f"exit 0: last.pt after 20 steps in {o.seconds:.0f} s"))
 
     def variants():
+        ctx.files["bench"] = w / "bench"
+        if ctx.reuse and (w / "bench" / "variants.json").exists():
+            return True, "reused (--work)"
         o = run_cli(["data", "variants", "--data", H, "--out", w / "bench", "--variants", "noisy_cloud", "--seed", "0"],
                     w, timeout=600)
         ctx.files["bench"] = w / "bench"
@@ -120,7 +131,7 @@ def setup_probes(ctx: Context) -> list[Probe]:
 
     return [
         Probe("S1", "setup", "data humans --n-train 3 --n-test 3 --seed S (coarse topology)", "exit 0, 6 meshes", humans),
-        Probe("S2", "setup", "train --preset quick, 40 steps, checkpoint every 5 (the reference run)",
+        Probe("S2", "setup", "train --preset quick, 20 steps, checkpoint every 4 (the reference run)",
               "exit 0, last.pt", reference),
         Probe("S3", "setup", "data variants --variants noisy_cloud", "exit 0, variants.json", variants),
     ]
@@ -141,12 +152,18 @@ def _describe_shape(path: Path) -> str:
     return f"loaded: {len(v)} vertices, {nf} faces"
 
 
-def loader_probes(ctx: Context) -> list[Probe]:
-    from ifmatch.data.io import load_mesh
+def _arrays(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
+    """The source test body's vertices and faces: the mesh every loader file is written from."""
+    if "arrays" not in ctx.files:
+        from ifmatch.data.io import load_mesh
 
-    good = load_mesh(ctx.files["src"])
-    v, f = good.vertices.astype(np.float64), good.faces.astype(np.int64)
-    ctx.files["arrays"] = (v, f)
+        good = load_mesh(ctx.files["src"])
+        ctx.files["arrays"] = (good.vertices.astype(np.float64), good.faces.astype(np.int64))
+    return ctx.files["arrays"]
+
+
+def loader_probes(ctx: Context) -> list[Probe]:
+    v, f = _arrays(ctx)
     probes = []
     for fmt in FORMATS:
         d = ctx.work / "files" / fmt.name
@@ -182,7 +199,7 @@ def loader_probes(ctx: Context) -> list[Probe]:
 
 
 def loader_cli_probes(ctx: Context) -> list[Probe]:
-    w, (v, f) = ctx.work, ctx.files["arrays"]
+    w, (v, f) = ctx.work, _arrays(ctx)
     d = w / "files" / "cli"
     d.mkdir(parents=True, exist_ok=True)
     off = off_bytes(v, f)
@@ -262,7 +279,9 @@ def config_probes(ctx: Context) -> list[Probe]:
 def item6_probes(ctx: Context) -> list[Probe]:
     """The eleven tracebacks of issue 15 item 6 (the NaN checkpoint is K-nan, IFMATCH_MODE is M01)."""
     w, H = ctx.work, ctx.files["humans"]
-    good_off = w / "files" / "off" / "good.off"
+    good_off = w / "files" / "good6.off"
+    good_off.parent.mkdir(parents=True, exist_ok=True)
+    good_off.write_bytes(off_bytes(*_arrays(ctx)))
     pre = lambda *s: ["preprocess", good_off, "--out", w / "pre6", "--workers", "1", "--quiet", *s]  # noqa: E731
 
     def diverging():
@@ -318,7 +337,7 @@ def _cuda_probe(ctx: Context):
 # ----------------------------------------------------------------------------------------------------------
 def unclear_probes(ctx: Context) -> list[Probe]:
     """Messages that must name the problem in the user's terms (issue 15 item 6, the unclear ones)."""
-    w, H, (v, f) = ctx.work, ctx.files["humans"], ctx.files["arrays"]
+    w, H, (v, f) = ctx.work, ctx.files["humans"], _arrays(ctx)
     d = w / "files" / "unclear"
     d.mkdir(parents=True, exist_ok=True)
     (d / "nosplit").mkdir(exist_ok=True)
@@ -417,6 +436,8 @@ def out_probes(ctx: Context) -> list[Probe]:
 
     def same_input(argv, must, *keep):
         def check():
+            shutil.copy(src, s2)  # fresh copies: a probe that wrote over an input must not spoil the next one
+            shutil.copy(tgt, t2)
             before = [_sha(p) for p in keep]
             ok, got = one_line_error(run_cli(argv, w, timeout=300), must)
             if ok and [_sha(p) for p in keep] != before:

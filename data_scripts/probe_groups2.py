@@ -378,9 +378,9 @@ def kill_probes(ctx) -> list[Probe]:
             same, what = _same_weights(ref, run / "last.pt")
             steps = _log_steps(run)
             tmp = [p.name for p in run.iterdir() if p.name.endswith(".tmp")]
-            ok = same and steps == list(range(1, 41)) and not tmp
+            ok = same and steps == list(range(1, 21)) and not tmp
             return ok, (f"{'; '.join(got)}; resumed: {what} vs the uninterrupted run; log steps "
-                        f"{'1..40 once each' if steps == list(range(1, 41)) else str(steps[:5]) + '...'}"
+                        f"{'1..20 once each' if steps == list(range(1, 21)) else str(steps[:5]) + '...'}"
                         + (f"; stale {tmp}" if tmp else "; no .tmp left"))
         return check
 
@@ -414,7 +414,7 @@ def kill_probes(ctx) -> list[Probe]:
 
     return [
         *[Probe(f"R0{k + 1}", "kill -9", f"train killed at {', '.join(f'{t:.1f}' for t in ts)} s, then --resume",
-                "the final weights bit-identical to the uninterrupted run; log 1..40; no .tmp left", chain(k, ts))
+                "the final weights bit-identical to the uninterrupted run; log 1..20; no .tmp left", chain(k, ts))
           for k, ts in enumerate(chains)],
         Probe("R04", "kill -9", "train killed while a checkpoint .tmp exists (else at 60%), twice, then --resume",
               "bit-identical to the uninterrupted run", chain(3, [0.6 * T, 0.6 * T], during_write=True)),

@@ -91,24 +91,34 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "probes.md", help="markdown table (JSON beside it)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--only", default="", help="run only the groups whose name contains this (debugging)")
+    ap.add_argument("--only", default="", help="run only the groups whose names contain one of these comma-separated words (debugging)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary folder (its path is printed)")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="(debugging) a folder kept between runs: the setup's humans, reference run and benchmark "
+                    "are reused from it when present")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    work = Path(tempfile.mkdtemp(prefix="ifmatch-probes-"))
+    work = Path(tempfile.mkdtemp(prefix="ifmatch-probes-")) if a.work is None else a.work.resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    a.keep = a.keep or a.work is not None
     work.chmod(0o755)  # the unreadable-file probes run as nobody, who must reach the folder
     os.environ["IFMATCH_CACHE_DIR"] = str(work / "cache")
     import ifmatch.cli  # noqa: F401  (every command registered once here, so each forked probe pays only its work)
 
     ifmatch.cli.build_parser()
-    ctx = groups.Context(work=work, rng=np.random.default_rng(a.seed), seed=a.seed)
+    ctx = groups.Context(work=work, rng=np.random.default_rng(a.seed), seed=a.seed, reuse=a.work is not None)
     probes: list[Probe] = []
     try:
         for make in GROUPS:
-            if a.only and a.only not in make.__name__:
+            if a.only and not any(x in make.__name__ for x in a.only.split(",")):
                 continue
-            for p in make(ctx):
+            try:
+                made = make(ctx)
+            except Exception as exc:  # a group that cannot even be built (e.g. its setup failed) is one failure
+                made = [Probe(make.__name__, "probe script", f"building {make.__name__}", "the probes are built",
+                              lambda exc=exc: (False, f"{type(exc).__name__}: {str(exc)[:200]}"))]
+            for p in made:
                 groups.run_probe(p, ctx)
                 probes.append(p)
                 print(f"{p.pid:>10} {p.status:7} {p.seconds:6.1f}s  {p.input[:60]} -> {p.got[:90]}", flush=True)

@@ -19,7 +19,8 @@ from pathlib import Path
 from . import train as training
 from .checkpoint import parse_device, read_checkpoint
 from .config import LOSS_WEIGHTS, apply_overrides, get_preset, loss_preset
-from .data.io import load_shape, save_map
+from .cli import nonnegative_int, positive_int
+from .data.io import check_out_not_input, load_shape, save_map
 from .match import Matcher
 
 
@@ -74,7 +75,7 @@ def _add_train(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--overwrite", action="store_true",
                    help="start from step 0 even if OUT/last.pt exists (without it, or --resume, that is an error)")
-    p.add_argument("--limit", type=int, default=None, help="use only the first N training shapes")
+    p.add_argument("--limit", type=positive_int, default=None, help="use only the first N training shapes (>= 1)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--workers", type=int, default=2, help="preprocessing processes")
     p.add_argument("--no-progress", action="store_true")
@@ -117,12 +118,15 @@ def _add_match(sub) -> None:
     p.add_argument("--render", type=Path, default=None, help="write a colour-transfer picture (PNG)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override an inference setting, e.g. --set infer.rotation_search=true")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.set_defaults(func=_cli_match)
 
 
 def _cli_match(args: argparse.Namespace) -> int:
     t_all = time.perf_counter()
+    check_out_not_input(args.out, args.source, args.target)  # before the fits: never write over an input
+    if args.render:
+        check_out_not_input(args.render, args.source, args.target, args.out, option="--render")
     src = load_shape(args.source)
     tgt = load_shape(args.target)
     matcher = Matcher(args.checkpoint, overrides=args.overrides)

@@ -42,7 +42,7 @@ from tqdm.auto import tqdm
 from . import losses, sdr
 from .checkpoint import parse_device, read_checkpoint, restore_training_state, save_checkpoint
 from .config import config_hash, from_dict, save_config
-from .data.cache import atomic_write
+from .data.cache import atomic_write, hold_folder_lock, release_folder_lock
 from .data.io import load_mesh
 from .data.sampling import preprocess_cached, preprocess_many
 from .errors import CheckpointError, DivergenceError, InputError
@@ -493,6 +493,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
     device = parse_device(device)
     started_dist = _maybe_init_distributed()
     rank, world = _dist_info()
+    lock = hold_folder_lock(out_dir) if rank == 0 else None  # a second training into out_dir is refused
     T = cfg.train
     if T.batch_size < world:  # each process takes batch[rank::world]: an empty share crashes make_batch
         raise InputError(f"train.batch_size ({T.batch_size}) must be at least the number of processes ({world})")
@@ -548,6 +549,7 @@ def train(cfg, data: TrainingSet, out_dir: Path, *, resume: bool = False, overwr
         save_checkpoint(ckpt, model, optimizer, cfg, step, data)
         if on_finish is not None:
             on_finish(out_dir)
+        release_folder_lock(lock)
     if world > 1:
         dist.barrier()
     if started_dist:
@@ -604,7 +606,9 @@ def load_training_set(data_dir: Path, cfg, *, split: str = "train", workers: int
     if not split_file.is_file():
         raise InputError(f"{data_dir} is not a data folder made by `ifmatch data humans` (no split.json)")
     names = json.loads(split_file.read_text())[split]
-    if limit:
+    if limit is not None:
+        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+            raise InputError(f"limit must be a positive number of training shapes, got {limit!r}")
         names = names[:limit]
     d = cfg.data
     kw = dict(n_surface=d.n_surface_pre, n_volume=d.n_volume_pre, seed=cfg.train.seed)

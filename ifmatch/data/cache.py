@@ -37,6 +37,8 @@ __all__ = [
     "KEY_FIELD",
     "atomic_write",
     "sweep_stale_tmp",
+    "hold_folder_lock",
+    "release_folder_lock",
     "STALE_TMP_AGE_S",
     "atomic_save_npz",
     "geometry_hash",
@@ -91,6 +93,60 @@ def _writer_alive(pid: int, mtime: float) -> bool:
         pass
     start = _process_start(pid)
     return start is None or start <= mtime + 1.0  # a process started after the file was written is not its writer
+
+
+def _holder_alive(pid: int, host: str, mtime: float) -> bool:
+    if host != socket.gethostname():
+        return True  # another machine's process (a shared folder): it cannot be checked from here
+    if pid == os.getpid():
+        return False  # this process's own lock, left by a call that stopped early: take it again
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            if fh.read().rsplit(b")", 1)[1].split()[0] == b"Z":
+                return False  # killed, not yet reaped
+    except (OSError, IndexError):
+        pass
+    return _writer_alive(pid, mtime)
+
+
+def hold_folder_lock(folder: str | os.PathLike, name: str = "train.lock") -> Path:
+    """Claim ``folder`` for this process: ``folder/name`` holds its pid and host while it writes there.
+
+    Raises :class:`~ifmatch.errors.InputError` (one line naming the pid) while a live process holds the lock;
+    a lock left by a dead process (killed, crashed) is taken over. Release it with :func:`release_folder_lock`.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    for _ in range(3):
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                info = json.loads(path.read_text())
+                pid, host, mtime = int(info["pid"]), str(info["host"]), path.stat().st_mtime
+            except (OSError, ValueError, KeyError, TypeError):
+                pid = None  # unreadable or half-written: treated as stale
+            if pid is not None and _holder_alive(pid, host, mtime):
+                raise InputError(f"{folder} is in use by process {pid} on {host} (lock file {path}); wait for it "
+                                 "to finish, stop it, or choose another output folder") from None
+            path.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}))
+        return path
+    raise InputError(f"could not take the lock {path} (another process keeps taking it)")
+
+
+def release_folder_lock(path: str | os.PathLike | None) -> None:
+    """Remove a lock taken by :func:`hold_folder_lock` if this process still holds it."""
+    if path is None:
+        return
+    try:
+        if int(json.loads(Path(path).read_text())["pid"]) == os.getpid():
+            Path(path).unlink()
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
 
 
 def sweep_stale_tmp(folder: str | os.PathLike, *, max_age_s: float = STALE_TMP_AGE_S) -> list[Path]:

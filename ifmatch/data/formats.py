@@ -476,6 +476,11 @@ def read_text_points(path: Path) -> tuple[np.ndarray, int]:
         raise InputError(f"{path}: {'truncated: ' if int(header[0]) > len(rows) else ''}the header declares "
                          f"{int(header[0])} points, the file holds {len(rows)}")
     ncols = min(len(r) for r in rows)
+    widths = {len(r) for r in rows}
+    if len(widths) > 1:  # e.g. a PLY/OFF file named .xyz: its face rows ("3 i j k") are one column wider
+        first = next(i for i, r in enumerate(rows) if len(r) != len(rows[0]))
+        raise InputError(f"{path}: point rows have different numbers of columns ({len(rows[0])} in the first, "
+                         f"{len(rows[first])} in row {first + 1}); is it another format?")
     return np.array([r[:ncols] for r in rows], dtype=np.float64), ncols
 
 

@@ -355,7 +355,10 @@ def load_shape(path: str | os.PathLike, *, allow_cloud: bool = True) -> Shape:
         raise InputError(f"{p}: unknown format {suffix or '(no suffix)'!r}; "
                          f"expected one of {', '.join(sorted(set(MESH_SUFFIXES + CLOUD_SUFFIXES)))}")
     where = str(p)
-    vertices, faces, normals = _read_raw(p, suffix)
+    try:
+        vertices, faces, normals = _read_raw(p, suffix)
+    except OSError as exc:  # e.g. no read permission: the documented one-line InputError, not an OSError
+        raise InputError(f"{p}: cannot read the file ({exc.strerror or type(exc).__name__})") from None
     v, f, flags = validate_geometry(vertices, faces, where=where)
     if f is None and not allow_cloud:
         raise InputError(f"{p}: has no faces (a point cloud) but a mesh is required")
