@@ -211,7 +211,8 @@ def loader_cli_probes(ctx: Context) -> list[Probe]:
     ply700 = (head + "end_header\n" + "".join(rows[:700])).encode()  # 700 of the vertex rows, no faces
     obj0 = ("\n".join(f"v {a:.6f} {b:.6f} {c:.6f}" for a, b, c in v) + "\n" +
             "\n".join(f"f {a} {b + 1} {c + 1}" for a, b, c in f) + "\n").encode()  # the first index of each face 0-based
-    files = {"empty.off": b"", "cut_faces.off": cut_faces, "rows700.ply": ply700, "index0.obj": obj0}
+    files = {"empty.off": b"", "cut_faces.off": cut_faces, "rows700.ply": ply700, "index0.obj": obj0,
+             "mesh.txt": off}
     for name, data in files.items():
         (d / name).write_bytes(data)
     (d / "folder.ply").mkdir(exist_ok=True)
@@ -228,8 +229,8 @@ def loader_cli_probes(ctx: Context) -> list[Probe]:
         ("preprocess: a file that does not exist", pre(d / "nope.off"), r"not found|no such|does not exist|missing"),
         ("match: zero-byte OFF as source", m(d / "empty.off"), "empty"),
         ("match: OFF cut in its face section as source", m(d / "cut_faces.off"), r"face|truncat|expect|fewer|end"),
-        ("match: source with unknown suffix .txt", m(d / "empty.txt"), r"format|suffix|not found"),
-        ("match: a folder as target", ["match", ctx.files["src"], d, "--out", w / "m.txt"], r"director|folder|format|suffix"),
+        ("match: an OFF mesh named .txt as source", m(d / "mesh.txt"), r"format|suffix"),
+        ("match: a folder as target", ["match", ctx.files["src"], d, "--out", w / "m.txt"], r"director|folder|not a file"),
     ]
     return [Probe(f"LC{k:02d}", "loader CLI", " ".join(map(str, a[:2])).replace(str(w), "TMP") + f" ({what})",
                   "exit 2, one line" + (f" saying /{must}/" if must else ""),
@@ -354,7 +355,7 @@ def unclear_probes(ctx: Context) -> list[Probe]:
     tgt = ctx.files["tgt"]
     m = lambda p: ["match", p, tgt, "--out", w / "m.txt", *FAST_FIT]  # noqa: E731
     cases = [
-        ("train --data FOLDER without split.json", train_args(ctx, w / "runs" / "u", steps=2)[:3] + [d / "nosplit", "--out", w / "runs" / "u"], r"split\.json"),
+        ("train --data FOLDER without split.json", ["train", "--preset", "quick", "--data", d / "nosplit", "--out", w / "runs" / "u"], r"split\.json"),
         ("train --data a folder that does not exist", ["train", "--data", w / "nope", "--out", w / "runs" / "u"], r"nope|not found|no such|does not exist"),
         ("evaluate --benchmark FOLDER without variants.json", ["evaluate", "--benchmark", d / "nobench", "--out", w / "ev_u"], r"variants\.json"),
         ("evaluate --pairs abc", ["evaluate", "--benchmark", ctx.files["bench"], "--out", w / "ev_u", "--pairs", "abc"], r"pairs|abc"),

@@ -81,6 +81,9 @@ def _child(work: Path, env: dict | None, uid: int | None, out_path: Path, err_pa
     err = os.open(err_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(out, 1)
     os.dup2(err, 2)
+    # a host that replaced sys.stdout/stderr (pytest's capture) must not swallow the child's output
+    sys.stdout = open(1, "w", buffering=1, closefd=False, errors="replace")
+    sys.stderr = open(2, "w", buffering=1, closefd=False, errors="replace")
     if uid is not None:
         os.setgid(uid)
         os.setuid(uid)

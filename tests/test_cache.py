@@ -261,3 +261,30 @@ def test_sweep_sees_through_pid_reuse(tmp_path):
     finally:
         other.kill()
         other.wait()
+
+
+def test_folder_lock_refuses_a_live_holder_and_takes_a_dead_ones(tmp_path):
+    import json as _json
+    import subprocess
+    import sys
+
+    from ifmatch.data.cache import hold_folder_lock, release_folder_lock
+    from ifmatch.errors import InputError
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock = tmp_path / "run" / "train.lock"
+        lock.parent.mkdir()
+        import socket
+
+        lock.write_text(_json.dumps({"pid": child.pid, "host": socket.gethostname()}))
+        with pytest.raises(InputError, match=f"in use by process {child.pid}"):
+            hold_folder_lock(tmp_path / "run")
+    finally:
+        child.kill()
+        child.wait()
+    held = hold_folder_lock(tmp_path / "run")  # its holder is dead now: taken over
+    assert _json.loads(held.read_text())["pid"] == os.getpid()
+    assert hold_folder_lock(tmp_path / "run") == held  # this process again (a call that stopped early)
+    release_folder_lock(held)
+    assert not held.exists()

@@ -171,3 +171,13 @@ def test_messages_of_the_issue_through_load_shape(tmp_path):
             (tmp_path / name).write_bytes(data)
         msg = one_line(load_shape, tmp_path / name)
         assert match in msg and "unpack" not in msg and "reshape" not in msg and "degenerate" not in msg, msg
+
+
+def test_text_cloud_rows_of_changing_width_refused(tmp_path):
+    # a PLY (or OFF) file named .xyz: its vertex rows have 3 numbers, its face rows "3 i j k" four
+    p = tmp_path / "mesh.xyz"
+    p.write_text("ply\nformat ascii 1.0\nelement vertex 3\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    msg = one_line(load_shape, p)
+    assert "columns" in msg and "row 4" in msg
+    p.write_text("x y z\n0 0 0\n1 0 0\n0 1 0\n")  # a header line and rows of one width still load
+    assert load_shape(p).vertices.shape == (3, 3)

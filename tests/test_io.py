@@ -410,3 +410,14 @@ def test_check_out_not_input(tmp_path):
 def test_map_with_huge_entry_is_one_line_error(tmp_path):
     (tmp_path / "m.txt").write_text("0\n" + "9" * 30 + "\n")
     one_line_error(load_map, tmp_path / "m.txt", match="line 2")
+
+
+def test_unreadable_file_is_one_input_error(tmp_path, shuffled_sphere, monkeypatch):
+    v, f = shuffled_sphere
+    p = save_mesh(tmp_path / "m.off", v, f)
+
+    def denied(*a, **k):  # what reading a mode-000 file does for a user who is not root
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(type(p), "read_bytes", denied)
+    one_line_error(load_shape, p, match="cannot read the file")
