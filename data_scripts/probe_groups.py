@@ -48,7 +48,8 @@ def has_checkpoint_module() -> bool:
 
 def run_probe(p: Probe, ctx: Context) -> None:
     if p.needs == "checkpoint" and not has_checkpoint_module():
-        p.status, p.got = "PENDING", "needs ifmatch/checkpoint.py (checkpoint format 2), not in this checkout"
+        p.status, p.got = "PENDING", ("needs branch checkpoint (ifmatch/checkpoint.py: format 2, --device parsing, "
+                                      "the divergence stop, Matcher's strict overrides), not in this checkout")
         return
     t0 = time.perf_counter()
     try:
@@ -257,12 +258,12 @@ def config_probes(ctx: Context) -> list[Probe]:
         Probe("C21", "config", "train --loss-weights nosuch", "exit 2, one line", err(
             t("--loss-weights", "nosuch"), r"loss-weights|choice", work=w)),
         Probe("C22", "config", "match --set train.lr=1 (a training setting at test time)", "exit 2, one line",
-              err(match_args(ctx, "--set", "train.lr=1"), r"train\.lr|infer", work=w, timeout=300)),
+              err(match_args(ctx, "--set", "train.lr=1"), r"train\.lr|infer", work=w, timeout=300), needs="checkpoint"),
         Probe("C23", "config", "match --set infer.nosuch=1", "exit 2, one line",
               err(match_args(ctx, "--set", "infer.nosuch=1"), r"nosuch", work=w, timeout=300)),
         Probe("C24", "config", "evaluate --set train.lr=1", "exit 2, one line", err(
             ["evaluate", "--benchmark", ctx.files["bench"], "--out", w / "ev_cfg", "--checkpoint", ctx.files["ref_ckpt"],
-             "--set", "train.lr=1", "--no-progress"], r"train\.lr|infer", work=w, timeout=300)),
+             "--set", "train.lr=1", "--no-progress"], r"train\.lr|infer", work=w, timeout=300), needs="checkpoint"),
         Probe("C25", "config", "data variants --set nosuch.fraction=1", "exit 2, one line", err(
             ["data", "variants", "--data", ctx.files["humans"], "--out", w / "var_cfg", "--set", "nosuch.fraction=1"],
             r"nosuch", work=w)),
@@ -313,11 +314,11 @@ def item6_probes(ctx: Context) -> list[Probe]:
             ["data", "variants", "--data", H, "--out", w / "var6", "--variants", "clutter", "--set",
              "clutter.fraction=abc"], r"fraction", work=w)),
         Probe("T05", "item 6", "train --device cuda (this torch: CPU only)", "exit 2, one line (or a run on a GPU "
-              "machine)", lambda: _cuda_probe(ctx)),
+              "machine)", lambda: _cuda_probe(ctx), needs="checkpoint"),
         Probe("T06", "item 6", "train --device foo", "exit 2, one line", err(
-            train_args(ctx, w / "runs" / "dev", "--device", "foo"), r"device|foo", work=w)),
+            train_args(ctx, w / "runs" / "dev", "--device", "foo"), r"device|foo", work=w), needs="checkpoint"),
         Probe("T07", "item 6", "train --set train.lr=1e30 (diverges)", "exit 2, one line naming the divergence; "
-              "no NaN checkpoint", diverging),
+              "no NaN checkpoint", diverging, needs="checkpoint"),
         Probe("T08", "item 6", "experiments training-size --sizes abc", "exit 2, one line", err(
             ["experiments", "training-size", "--data", H, "--bench", ctx.files["bench"], "--out", w / "ts",
              "--sizes", "abc"], r"abc|sizes", work=w)),
@@ -383,15 +384,15 @@ def ignored_probes(ctx: Context) -> list[Probe]:
         Probe("I03", "ignored", "train --limit 1000 (the folder has 3 shapes)", "exit 2, one line, or a run on all 3",
               lambda: error_or_valid(run_cli(t("lim1000", "--limit", "1000"), w, timeout=600))),
         Probe("I04", "ignored", "match --set model.latent_dim=999", "exit 2, one line", err(
-            match_args(ctx, "--set", "model.latent_dim=999"), r"latent_dim|model", work=w, timeout=300)),
+            match_args(ctx, "--set", "model.latent_dim=999"), r"latent_dim|model", work=w, timeout=300), needs="checkpoint"),
         Probe("I05", "ignored", "match --set loss.surf=0", "exit 2, one line", err(
-            match_args(ctx, "--set", "loss.surf=0"), r"loss", work=w, timeout=300)),
+            match_args(ctx, "--set", "loss.surf=0"), r"loss", work=w, timeout=300), needs="checkpoint"),
         Probe("I06", "ignored", "evaluate --set model.latent_dim=999", "exit 2, one line", err(
             ["evaluate", "--benchmark", ctx.files["bench"], "--out", w / "ev_i", "--checkpoint", ctx.files["ref_ckpt"],
-             "--set", "model.latent_dim=999", "--no-progress"], r"latent_dim|model", work=w, timeout=300)),
+             "--set", "model.latent_dim=999", "--no-progress"], r"latent_dim|model", work=w, timeout=300), needs="checkpoint"),
         Probe("I07", "ignored", "evaluate --set loss.surf=0", "exit 2, one line", err(
             ["evaluate", "--benchmark", ctx.files["bench"], "--out", w / "ev_i", "--checkpoint", ctx.files["ref_ckpt"],
-             "--set", "loss.surf=0", "--no-progress"], r"loss", work=w, timeout=300)),
+             "--set", "loss.surf=0", "--no-progress"], r"loss", work=w, timeout=300), needs="checkpoint"),
     ]
 
 
@@ -401,8 +402,8 @@ def device_mode_probes(ctx: Context) -> list[Probe]:
     bad_mode_cli = lambda value: lambda: one_line_error(  # noqa: E731
         run_cli(t(), w, env={"IFMATCH_MODE": value}, timeout=300), r"IFMATCH_MODE")
     return [
-        Probe("D01", "device", "train --device cuda:7", "exit 2, one line", err(t("--device", "cuda:7"), r"cuda", work=w)),
-        Probe("D02", "device", "train --device ''", "exit 2, one line", err(t("--device", ""), r"device", work=w)),
+        Probe("D01", "device", "train --device cuda:7", "exit 2, one line", err(t("--device", "cuda:7"), r"cuda", work=w), needs="checkpoint"),
+        Probe("D02", "device", "train --device ''", "exit 2, one line", err(t("--device", ""), r"device", work=w), needs="checkpoint"),
         Probe("D03", "device", "experiments training-size --device foo", "exit 2, one line", err(
             ["experiments", "training-size", "--data", ctx.files["humans"], "--bench", ctx.files["bench"], "--out",
              w / "ts", "--device", "foo"], r"device|foo", work=w)),

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from probe_harness import Outcome, Probe, fork_run, one_line_error, run_api, run_cli, valid
+from probe_harness import Outcome, Probe, error_or_valid, fork_run, one_line_error, run_api, run_cli, valid
 
 FAST_FIT = ["--set", "infer.stage1_steps=4", "--set", "infer.stage2_steps=4", "--set", "infer.n_restarts=1",
             "--set", "infer.n_points=256", "--set", "infer.retrieval_points=64", "--set",
@@ -184,6 +184,20 @@ def checkpoint_probes(ctx) -> list[Probe]:
             return "loaded"
         return refused(lambda c: run_api(call, w, timeout=120), must)
 
+    def same_or_refused(name):
+        def call():
+            import torch
+
+            from ifmatch.checkpoint import read_checkpoint
+
+            a, b = read_checkpoint(ctx.files["ref_ckpt"]), read_checkpoint(ck(name))
+            same = a["model"].keys() == b["model"].keys() and all(torch.equal(a["model"][k], b["model"][k])
+                                                                  for k in a["model"])
+            if not same or a["sha256"] != b["sha256"]:
+                raise AssertionError("loaded, with contents that differ from the good file")
+            return "loaded: every tensor and value equal to the good file's (the flip hit no data)"
+        return lambda: error_or_valid(run_api(call, w, timeout=120))
+
     def evaluate(option):
         return refused(lambda c: ["evaluate", "--benchmark", ctx.files["bench"], "--out", w / f"ev_mal{option}",
                                   option, c["mal_zip"], "--no-progress", *FAST_FIT] +
@@ -255,7 +269,8 @@ def checkpoint_probes(ctx) -> list[Probe]:
         P("K07", "read_checkpoint(MAL) (library)", mal, api_read("mal_zip", r"python objects|pickle|tensors")),
         P("K10", "match --checkpoint: one byte flipped in the largest tensor", "exit 2, one line (corrupt)",
           m("flip_tensor", r"corrupt|checksum|sha256")),
-        P("K11", "match --checkpoint: one byte flipped in data.pkl", "exit 2, one line", m("flip_pickle", r"corrupt|damaged|unreadable")),
+        P("K11", "read_checkpoint: one byte flipped in data.pkl (the pickled skeleton)", "one line, or the very "
+          "contents of the good file (its sha256 verified)", same_or_refused("flip_pickle")),
         P("K12", "match --checkpoint: one byte flipped in the zip directory", "exit 2, one line", m("flip_directory", r"corrupt|damaged|unreadable")),
         P("K13", "match --checkpoint: first 10% of the file", "exit 2, one line", m("cut10", r"corrupt|unreadable")),
         P("K14", "match --checkpoint: first half of the file", "exit 2, one line", m("cut50", r"corrupt|unreadable")),
