@@ -374,7 +374,7 @@ def kill_probes(ctx) -> list[Probe]:
     ref = Path(ctx.files["ref_ckpt"])
     # kill times (s) drawn now, from the seed: spread over the reference run's wall time
     T = max(ctx.ref_seconds, 2.0)
-    chains = [sorted(ctx.rng.uniform(0.1, 0.9, size=2) * T) for _ in range(3)]
+    chains = [sorted(ctx.rng.uniform(0.1, 0.6, size=2) * T) for _ in range(3)]
 
     def chain(k, times, during_write=False):
         def check():
