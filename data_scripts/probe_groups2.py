@@ -526,7 +526,7 @@ def concurrency_probes(ctx) -> list[Probe]:
         Probe("N03", "concurrency", "data humans into the non-empty humans folder (no --overwrite)",
               "exit 2, one line; the folder unchanged", humans_again),
         Probe("N04", "concurrency", "data open-world into a non-empty folder (no --overwrite)", "exit 2, one line",
-              lambda: one_line_error(run_cli(["data", "open-world", "--out", H, "--n-bodies", "1", "--no-progress"],
+              lambda: one_line_error(run_cli(["data", "open-world", "--out", H, "--n-bodies", "2", "--no-progress"],
                                              w, timeout=600), r"overwrite|empty")),
         Probe("N05", "concurrency", "preprocess --workers 2 killed -9 while its workers run",
               "the worker processes end with their parent", workers_die),

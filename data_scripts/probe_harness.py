@@ -119,15 +119,18 @@ def fork_run(body: Callable[[], int], work: Path, *, timeout: float = 300, env: 
                 sys.stderr.flush()
             finally:
                 os._exit(code if isinstance(code, int) else 1)
-    rc = None
+    rc, killed = None, False
     while rc is None:
         done, status = os.waitpid(pid, os.WNOHANG)
         if done:
             rc = os.waitstatus_to_exitcode(status)
             break
         dt = time.perf_counter() - t0
-        if (kill_after is not None and dt >= kill_after) or (until is not None and until()):
+        if killed:  # sent: wait for it, never ask until() again
+            pass
+        elif (kill_after is not None and dt >= kill_after) or (until is not None and until()):
             os.kill(pid, signal.SIGKILL)
+            killed = True
         elif dt > timeout:
             os.kill(pid, signal.SIGKILL)
             os.waitpid(pid, 0)
