@@ -20,7 +20,8 @@ from pathlib import Path
 from . import train as training
 from .checkpoint import parse_device, read_checkpoint
 from .config import LOSS_WEIGHTS, ORIENT_AXES, apply_overrides, get_preset, loss_preset
-from .data.io import load_shape, save_map
+from .cli import nonnegative_int, positive_int
+from .data.io import check_out_not_input, load_shape, save_map
 from .match import Matcher, describe_fit, fit_warning
 
 
@@ -75,7 +76,7 @@ def _add_train(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--overwrite", action="store_true",
                    help="start from step 0 even if OUT/last.pt exists (without it, or --resume, that is an error)")
-    p.add_argument("--limit", type=int, default=None, help="use only the first N training shapes")
+    p.add_argument("--limit", type=positive_int, default=None, help="use only the first N training shapes (>= 1)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--workers", type=int, default=2, help="preprocessing processes")
     p.add_argument("--no-progress", action="store_true")
@@ -118,7 +119,7 @@ def _add_match(sub) -> None:
     p.add_argument("--render", type=Path, default=None, help="write a colour-transfer picture (PNG)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override an inference setting, e.g. --set infer.rotation_search=true")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--up", choices=ORIENT_AXES, default=None,
                    help="the inputs' up axis, e.g. --up z or --up=-z (default: decided per shape by the model)")
     p.add_argument("--yaw", type=float, default=None, metavar="DEG",
@@ -140,6 +141,9 @@ def orient_overrides(up: str | None, yaw: float | None, canonical: bool) -> list
 
 def _cli_match(args: argparse.Namespace) -> int:
     t_all = time.perf_counter()
+    check_out_not_input(args.out, args.source, args.target)  # before the fits: never write over an input
+    if args.render:
+        check_out_not_input(args.render, args.source, args.target, args.out, option="--render")
     src = load_shape(args.source)
     tgt = load_shape(args.target)
     matcher = Matcher(args.checkpoint,

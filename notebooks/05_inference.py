@@ -154,7 +154,9 @@ print(f"checkpoint: {CKPT} ({LABEL})")
 
 # %%
 shutil.rmtree(OUT / "fit_cache", ignore_errors=True)
-matcher = match.Matcher(CKPT, cache_dir=OUT / "fit_cache")
+# these bodies are in the canonical frame (Y up, facing +Z): no orientation search (`ifmatch match` decides the
+# up axis and facing by default; see docs/results/orientation/ for how reliably)
+matcher = match.Matcher(CKPT, overrides=["infer.orient=canonical"], cache_dir=OUT / "fit_cache")
 cfg = matcher.cfg
 state = checkpoint.read_checkpoint(CKPT)
 template = checkpoint.template_of(state)  # the preprocessed template stored with the model (normalised frame)

@@ -190,12 +190,12 @@ assert len(entries) == len(VARIANTS) * N_TEST
 # ZoomOut needs meshes and a Laplacian eigenbasis: it runs in full mode only, and reads "*" on clouds.
 
 # %%
-matcher = match.Matcher(CKPT, cache_dir=OUT / "fits")
+matcher = match.Matcher(CKPT, overrides=["infer.orient=canonical"], cache_dir=OUT / "fits")  # canonical-frame files
 methods = {MODEL_LABEL: matcher, "euclidean": baselines.euclidean_nn}
 if not QUICK:
     methods["zoomout"] = baselines.zoomout
 if SURFACE_ONLY is not None:
-    methods["surface_only"] = match.Matcher(SURFACE_ONLY, overrides=["infer.use_sdr=false"],
+    methods["surface_only"] = match.Matcher(SURFACE_ONLY, overrides=["infer.orient=canonical", "infer.use_sdr=false"],
                                             cache_dir=OUT / "fits_surface_only")
 t0 = time.perf_counter()
 res = benchmark.evaluate_benchmark(BENCH, methods, OUT / "results", clean_dir=DATA, progress=False,

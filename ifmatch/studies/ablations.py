@@ -34,7 +34,7 @@ from ..data.io import Shape, atomic_write_bytes, load_shape
 from ..errors import InputError
 from ..eval.benchmark import evaluate_benchmark
 from ..match import Matcher
-from .runs import SURFACE_ONLY_OVERRIDES, TrainingSets, check_benchmark, read_split, train_or_reuse
+from .runs import CANONICAL, SURFACE_ONLY_OVERRIDES, TrainingSets, check_benchmark, read_split, train_or_reuse
 from .tables import write_table
 from ..viz.render import coordinate_colours, render_gallery
 
@@ -229,7 +229,7 @@ def run_ablations(
     methods = {}
     for n in names:
         key = train_key(n, preset, extra)
-        methods[n] = Matcher(trained[key]["checkpoint"], overrides=[*extra_infer_overrides, *_get(n).infer_overrides],
+        methods[n] = Matcher(trained[key]["checkpoint"], overrides=[CANONICAL, *extra_infer_overrides, *_get(n).infer_overrides],
                              cache_dir=out / "fits" / n)
     res = evaluate_benchmark(bench_dir, methods, out / "eval", clean_dir=data_dir, pairs=pairs, progress=progress,
                              seed=seed, variants=list(variants), keypoints="none")
@@ -394,7 +394,7 @@ def render_template_per_ablation(
         ckpt = out / train_key(n, preset, extra) / "last.pt"
         if not ckpt.is_file():
             raise InputError(f"{ckpt}: no checkpoint for ablation {n!r} (run run_ablations with the same settings)")
-        m = Matcher(ckpt, overrides=[*extra_infer_overrides, *ABLATIONS[n].infer_overrides], dense_subdiv=0,
+        m = Matcher(ckpt, overrides=[CANONICAL, *extra_infer_overrides, *ABLATIONS[n].infer_overrides], dense_subdiv=0,
                     cache_dir=out / "fits" / n)
         fit = m.fit(shape, seed=seed)
         tv, tf = np.asarray(m.template["vertices"]), np.asarray(m.template["faces"])

@@ -24,7 +24,7 @@ from ..eval.baselines import euclidean_nn
 from ..eval.benchmark import evaluate_benchmark
 from ..match import Matcher
 from ..viz.plots import plot_sweep
-from .runs import read_split
+from .runs import CANONICAL, read_split
 from .tables import write_table
 
 __all__ = ["NOISE_SIGMAS", "CLUTTER_FRACTIONS", "level_sweep", "noise_sweep", "clutter_sweep", "run_sweeps",
@@ -161,10 +161,10 @@ def run_sweeps(
     out.mkdir(parents=True, exist_ok=True)
     infer = list(extra_infer_overrides)
     methods: dict[str, Callable] = {
-        "ifmatch": Matcher(Path(checkpoint) if checkpoint else None, overrides=infer,
+        "ifmatch": Matcher(Path(checkpoint) if checkpoint else None, overrides=[CANONICAL, *infer],
                            cache_dir=out / "fits" / "ifmatch")}
     if surface_only_checkpoint is not None:
-        methods["surface_only"] = Matcher(Path(surface_only_checkpoint), overrides=[*infer, "infer.use_sdr=false"],
+        methods["surface_only"] = Matcher(Path(surface_only_checkpoint), overrides=[CANONICAL, *infer, "infer.use_sdr=false"],
                                           cache_dir=out / "fits" / "surface_only")
     methods["euclidean"] = euclidean_nn
     kw = dict(seed=seed, fixed=dict(fixed or {}), progress=progress)

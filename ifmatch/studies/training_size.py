@@ -20,7 +20,7 @@ from ..errors import InputError
 from ..eval.benchmark import evaluate_benchmark
 from ..match import Matcher
 from ..viz.plots import plot_sweep
-from .runs import SURFACE_ONLY_OVERRIDES, TrainingSets, check_benchmark, read_split, train_or_reuse
+from .runs import CANONICAL, SURFACE_ONLY_OVERRIDES, TrainingSets, check_benchmark, read_split, train_or_reuse
 from .tables import write_table
 
 __all__ = ["TRAINING_SIZES", "training_size_sweep", "merge_training_size", "write_training_size",
@@ -91,7 +91,7 @@ def training_size_sweep(
             r = train_or_reuse(cfg, data.loader(cfg, limit=n), run, progress=progress, device=device)
             train_s[m].append(float(r["summary"].get("seconds") or float("nan")))
             infer = [*extra_infer_overrides] + (["infer.use_sdr=false"] if m == "surface_only" else [])
-            matchers[m] = Matcher(r["checkpoint"], overrides=infer, cache_dir=out / f"n{n}" / "fits" / m)
+            matchers[m] = Matcher(r["checkpoint"], overrides=[CANONICAL, *infer], cache_dir=out / f"n{n}" / "fits" / m)
         res = evaluate_benchmark(bench_dir, matchers, out / f"n{n}" / "eval",
                                  clean_dir=data_dir if clean_dir is None else Path(clean_dir), pairs=pairs,
                                  seed=seed, progress=progress, variants=list(variants), keypoints="none")
