@@ -114,6 +114,28 @@ def mlp_layer_shapes(in_features: int, hidden: int, n_hidden_layers: int, out_fe
 # --------------------------------------------------------------------------------------------------------
 # the batched target MLP
 # --------------------------------------------------------------------------------------------------------
+def _check_mlp_call(params: Sequence, x: Tensor, activation: str) -> None:
+    """The checks :func:`batched_mlp` and :func:`batched_mlp_jacobian` share (one-line InputError)."""
+    if activation not in ACTIVATIONS:
+        raise InputError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
+    if x.dim() != 3:
+        raise InputError(f"points must be (B, N, in), got shape {tuple(x.shape)}")
+    if len(params) == 0:
+        raise InputError("an MLP needs at least one layer")
+
+
+def _layer_for(i: int, W: Tensor, b: Tensor, h: Tensor, B: int) -> tuple[Tensor, Tensor]:
+    """Layer ``i``'s ``(W, b)`` checked against its input ``h`` (B, N, in) and broadcast to ``B`` shapes."""
+    if W.dim() != 3 or b.dim() != 2 or W.shape[:2] != b.shape or W.shape[2] != h.shape[2]:
+        raise InputError(f"layer {i}: weight {tuple(W.shape)} / bias {tuple(b.shape)} do not fit input "
+                         f"{tuple(h.shape)}")
+    if W.shape[0] != B:
+        if W.shape[0] != 1:
+            raise InputError(f"layer {i}: parameters for {W.shape[0]} shapes, points for {B}")
+        W, b = W.expand(B, -1, -1), b.expand(B, -1)
+    return W, b
+
+
 def batched_mlp(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, activation: str = "sine",
                 omega_0: float = 30.0, dropout: float = 0.0, training: bool = False) -> Tensor:
     """Evaluate a batch of *different* MLPs, one per shape.
@@ -131,23 +153,12 @@ def batched_mlp(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, activation: 
     -------
     (B, N, out) float tensor.
     """
-    if activation not in ACTIVATIONS:
-        raise InputError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
-    if x.dim() != 3:
-        raise InputError(f"points must be (B, N, in), got shape {tuple(x.shape)}")
-    if len(params) == 0:
-        raise InputError("an MLP needs at least one layer")
+    _check_mlp_call(params, x, activation)
     B = x.shape[0]
     h = x
     last = len(params) - 1
     for i, (W, b) in enumerate(params):
-        if W.dim() != 3 or b.dim() != 2 or W.shape[:2] != b.shape or W.shape[2] != h.shape[2]:
-            raise InputError(f"layer {i}: weight {tuple(W.shape)} / bias {tuple(b.shape)} do not fit input "
-                             f"{tuple(h.shape)}")
-        if W.shape[0] != B:
-            if W.shape[0] != 1:
-                raise InputError(f"layer {i}: parameters for {W.shape[0]} shapes, points for {B}")
-            W, b = W.expand(B, -1, -1), b.expand(B, -1)
+        W, b = _layer_for(i, W, b, h, B)
         # (B, N, in) @ (B, in, out) + (B, 1, out)
         h = torch.baddbmm(b.unsqueeze(1), h, W.transpose(1, 2))
         if i < last:
@@ -179,23 +190,12 @@ def batched_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, act
     y : (B, N, out) float tensor, equal to ``batched_mlp(params, x, activation, omega_0)`` up to rounding
     jac : (B, N, out, in) float tensor, ``jac[b, n, i, j] = d y[b, n, i] / d x[b, n, j]``
     """
-    if activation not in ACTIVATIONS:
-        raise InputError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
-    if x.dim() != 3:
-        raise InputError(f"points must be (B, N, in), got shape {tuple(x.shape)}")
-    if len(params) == 0:
-        raise InputError("an MLP needs at least one layer")
+    _check_mlp_call(params, x, activation)
     B, N, d = x.shape
     h, tangents = x, None  # tangents: (B, d * N, width), rows j * N + n = d h[n] / d x[n, j]
     last = len(params) - 1
     for i, (W, b) in enumerate(params):
-        if W.dim() != 3 or b.dim() != 2 or W.shape[:2] != b.shape or W.shape[2] != h.shape[2]:
-            raise InputError(f"layer {i}: weight {tuple(W.shape)} / bias {tuple(b.shape)} do not fit input "
-                             f"{tuple(h.shape)}")
-        if W.shape[0] != B:
-            if W.shape[0] != 1:
-                raise InputError(f"layer {i}: parameters for {W.shape[0]} shapes, points for {B}")
-            W, b = W.expand(B, -1, -1), b.expand(B, -1)
+        W, b = _layer_for(i, W, b, h, B)
         Wt = W.transpose(1, 2)  # (B, in, out)
         width = W.shape[1]
         pre = torch.baddbmm(b.unsqueeze(1), h, Wt)
