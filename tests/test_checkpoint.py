@@ -541,6 +541,20 @@ def test_shipped_model_is_format_2_with_its_provenance():
     assert prov["converted_from"]["format"] == 1 and prov["exported_from_step"] == 3780
 
 
+def test_wide_model_is_format_2_and_shares_the_shipped_template():
+    """ifmatch/assets/model_wide.pt: the 2,000-body wide-family model (chosen on the open-world validation
+    bodies); same topology and template arrays as the default model, so maps of the two are comparable."""
+    path = C.default_checkpoint().parent / "model_wide.pt"
+    assert path.stat().st_size <= 25 * 2**20 and _raw(path)["format"] == 2
+    info = C.describe_checkpoint(path)
+    assert info["step"] == 15000 and info["n_training_shapes"] == 2000 and info["config"] == "cpu"
+    assert "--family wide" in info["provenance"]["command"]
+    a = C.template_of(C.read_checkpoint(path))
+    b = C.template_of(C.read_checkpoint(C.default_checkpoint()))
+    assert np.array_equal(np.asarray(a["faces"]), np.asarray(b["faces"]))
+    assert np.allclose(np.asarray(a["vertices"]), np.asarray(b["vertices"]))
+
+
 # small budgets: ~1/5 of the cpu preset's steps, one start, the template's own vertices
 SMALL_FIT = ["infer.time_budget_s=none", "infer.n_restarts=1", "infer.stage1_steps=20", "infer.stage2_steps=40",
              "infer.n_points=400", "infer.retrieval_points=128", "infer.dense_template_subdiv=0"]
