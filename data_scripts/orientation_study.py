@@ -44,7 +44,8 @@ from ifmatch.eval.geodesics import GeodesicDistances
 from ifmatch.eval.metrics import geodesic_error
 from ifmatch.match import Matcher, map_through_templates
 
-DATA = Path("/work/runs/data/humans_wide")
+DATA = Path("data/humans_wide")  # --data: an `ifmatch data humans --family wide` folder (val: its first training
+# bodies, test: its test bodies; the shipped model saw none of them)
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "orientation"
 SEEDS = {"val": 101, "test": 202}
 FAST = ["infer.n_points=500", "infer.max_target_points=3000"]
@@ -352,6 +353,7 @@ def bench(n: int, out: Path) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DATA, help="humans folder of the wide family (default data/humans_wide)")
     ap.add_argument("--split", choices=("val", "test"))
     ap.add_argument("--n", type=int, default=12)
     ap.add_argument("--start", type=int, default=0, help="first body index (split a split across processes)")
@@ -359,6 +361,8 @@ def main(argv=None) -> int:
     ap.add_argument("--report", action="store_true")
     ap.add_argument("--bench", type=int, default=0, metavar="N", help="time N default fits against --canonical")
     a = ap.parse_args(argv)
+    global DATA
+    DATA = a.data
     torch.set_num_threads(1)
     if a.report:
         return report(a.cache)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import os
 import platform
 import shutil
@@ -47,7 +48,16 @@ def _md_cell(s: str) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")[:300]
 
 
+def scrub_paths(text: str, root: Path = ROOT) -> str:
+    """Machine paths out of a message: the checkout becomes relative, a probe's temporary folder ``$TMP``."""
+    text = re.sub(r"/(?:[\w.-]+/)*?ifmatch-probes-[\w]+", "$TMP", text)
+    return re.sub(r"(?<![\w.])/(?:[\w.-]+/)+?(?=(?:ifmatch|tests|data_scripts)/[\w/]+\.py)", "", text) \
+        .replace(f"{root}/", "")
+
+
 def write_table(probes: list[Probe], out: Path, meta: dict) -> None:
+    for p in probes:
+        p.got = scrub_paths(p.got)
     counts = {s: sum(p.status == s for p in probes) for s in ("PASS", "FAIL", "PENDING")}
     lines = [
         "# Probes of bad and edge-case input",
@@ -89,7 +99,7 @@ def _commit() -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "probes.md", help="markdown table (JSON beside it)")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs/probes.md", help="markdown table (JSON beside it)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", default="", help="run only the groups whose names contain one of these comma-separated words (debugging)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary folder (its path is printed)")
