@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# The README's open-world tables, end to end (seed 0). Hours on a 2-core CPU: every step resumes when rerun.
+#   bash data_scripts/open_world_benchmark.sh [OUT=results/open_world]
+set -euo pipefail
+OUT=${1:-results/open_world}
+OW=data/open_world
+SHIPPED=ifmatch/assets/model_cpu.pt
+WIDE=ifmatch/assets/model_wide.pt
+EV="--pairs 48 --eval-points 1000 --variants remeshed --no-progress"
+# 24 test + 12 validation bodies, held out by construction, each file under its own facing/up axis/unit/offset
+[ -f $OW/open_world.json ] || ifmatch data open-world --out $OW --n-bodies 24 --n-val 12 --seed 0
+# the same files with their transforms undone: poses and shapes alone, apart from the orientation decision
+[ -f data/open_world_canonical/val/variants.json ] || \
+  python data_scripts/canonical_frame_benchmark.py $OW/val/bench data/open_world_canonical/val
+[ -f data/open_world_canonical/test/variants.json ] || \
+  python data_scripts/canonical_frame_benchmark.py $OW/test/bench data/open_world_canonical/test
+# model selection on the validation bodies only (rule fixed before: the lower mean on re-meshed)
+for M in shipped wide; do
+  CK=$SHIPPED; [ $M = wide ] && CK=$WIDE
+  ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+    --variants remeshed --methods ifmatch,euclidean --checkpoint $CK --canonical --out $OUT/val_canonical_$M --no-progress
+done
+python data_scripts/compare_runs.py $OUT/val_canonical_shipped/results.csv $OUT/val_canonical_wide/results.csv \
+  --labels shipped,wide --out $OUT/val_canonical_shipped_vs_wide.md
+# test: canonical frame, both models; baselines on the files as written (ZoomOut is intrinsic)
+for M in shipped wide; do
+  CK=$SHIPPED; [ $M = wide ] && CK=$WIDE
+  ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+    --checkpoint $CK --canonical --out $OUT/test_canonical_$M
+done
+ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods euclidean,zoomout --out $OUT/test_baselines
+python data_scripts/compare_runs.py $OUT/test_canonical_shipped/results.csv $OUT/test_canonical_wide/results.csv \
+  --labels shipped,wide --out $OUT/test_canonical_shipped_vs_wide.md
+for M in shipped wide; do
+  python data_scripts/compare_runs.py $OUT/test_baselines/results.csv $OUT/test_canonical_$M/results.csv \
+    --labels zoomout,$M --method zoomout --other-method ifmatch --out $OUT/test_canonical_${M}_vs_zoomout.md
+done
+# the default pipeline on the files as written: orientation search on
+ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+  --checkpoint $WIDE --out $OUT/test_search_wide
+# the closed-world table at 20 bodies (the classic family's 20 test bodies, re-meshed; canonical frame)
+[ -f data/humans_cpu/split.json ] || ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 \
+  --topology notoes_collapse10pc --family classic
+[ -f data/bench20/variants.json ] || ifmatch data variants --data data/humans_cpu --out data/bench20 --seed 0
+for M in shipped wide; do
+  CK=$SHIPPED; [ $M = wide ] && CK=$WIDE
+  ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants remeshed --methods ifmatch,euclidean \
+    --checkpoint $CK --canonical --out $OUT/closed20_$M --no-progress
+done
+python data_scripts/compare_runs.py $OUT/closed20_shipped/results.csv $OUT/closed20_wide/results.csv \
+  --labels shipped,wide --out $OUT/closed20_shipped_vs_wide.md
