@@ -50,6 +50,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ifmatch.data import corrupt, humans, poses
+from ifmatch.data.poses import _axis_angle  # Rodrigues, the pose sampler's
 from ifmatch.data.io import atomic_write_bytes, jsonable, save_cloud, save_mesh
 from ifmatch.errors import InputError
 
@@ -77,14 +78,6 @@ PARTIAL_FRACTION = 0.2
 
 # ---------------------------------------------------------------------------------------------------------
 # File-frame transforms
-def _axis_angle(axis: np.ndarray, deg: float) -> np.ndarray:
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    t = np.deg2rad(deg)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(t) * k + (1.0 - np.cos(t)) * (k @ k)
-
-
 def up_rotation(up: str) -> np.ndarray:
     """(3, 3) rotation from the canonical Y-up frame to a file with ``up`` ("Y" or "Z") as its up axis.
 
