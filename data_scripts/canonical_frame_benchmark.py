@@ -2,7 +2,7 @@
 
 ``ifmatch data open-world`` writes every file under its own transform ``x_file = scale * R @ x_clean + offset``
 (random facing, up axis, unit, offset), stored in each ``variants.json`` entry. This script applies the inverse,
-``x_clean = R.T @ (x_file - offset) / scale``, to every file and writes a benchmark of the same layout without
+``FileTransform.invert``: ``x_clean = R.T @ (x_file - offset) / scale``, to every file and writes a benchmark of the same layout without
 the transforms, so that a model can be scored on the held-out poses and shapes alone, apart from the
 orientation decision (``ifmatch evaluate --benchmark OUT --clean DIR/test/clean --canonical``)::
 
@@ -19,17 +19,9 @@ import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
-
+from ifmatch.data.openworld import FileTransform
 from ifmatch.data.io import atomic_write_bytes, check_out_not_input, load_shape, save_cloud, save_mesh
 from ifmatch.errors import InputError
-
-
-def invert(points: np.ndarray, transform: dict) -> np.ndarray:
-    """``R.T @ (x - offset) / scale`` for each row of ``points`` (N, 3)."""
-    r = np.asarray(transform["rotation"], dtype=np.float64)
-    off = np.asarray(transform["offset"], dtype=np.float64)
-    return ((np.asarray(points, np.float64) - off) @ r) / float(transform["scale"])
 
 
 def canonicalise(bench: Path, out: Path) -> int:
@@ -43,7 +35,7 @@ def canonicalise(bench: Path, out: Path) -> int:
         if t is None:
             raise InputError(f"{e['variant']}/{e['shape']} has no transform: not an open-world benchmark?")
         shape = load_shape(bench / e["file"])
-        x = invert(shape.vertices, t)
+        x = FileTransform.from_json(t).invert(shape.vertices)
         dst = out / e["file"]
         dst.parent.mkdir(parents=True, exist_ok=True)
         if shape.faces is not None and len(shape.faces):
