@@ -352,6 +352,7 @@ def bench(n: int, out: Path) -> int:
 
 
 def main(argv=None) -> int:
+    global DATA
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA, help="humans folder of the wide family (default data/humans_wide)")
     ap.add_argument("--split", choices=("val", "test"))
@@ -361,7 +362,6 @@ def main(argv=None) -> int:
     ap.add_argument("--report", action="store_true")
     ap.add_argument("--bench", type=int, default=0, metavar="N", help="time N default fits against --canonical")
     a = ap.parse_args(argv)
-    global DATA
     DATA = a.data
     torch.set_num_threads(1)
     if a.report:

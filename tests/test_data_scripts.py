@@ -133,3 +133,17 @@ def test_compare_runs_pairs_rows_by_variant_source_target(tmp_path):
     row = p.stdout.strip().splitlines()[-1]
     assert row.startswith("| v | 5 | 12.00 [") and row.endswith("| -2.00 [-2.00, -2.00] |"), row
     assert _run("compare_runs.py", str(a), str(tmp_path / "missing.csv")).returncode == 2
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in SCRIPTS.glob("*.py")))
+def test_every_data_script_compiles_and_answers_help(script):
+    """A script that is only run by hand (a study, a probe) still has to parse: a SyntaxError there once
+    went unnoticed until the study was rerun."""
+    import py_compile
+
+    py_compile.compile(str(SCRIPTS / script), doraise=True, cfile=None)
+    if '__name__ == "__main__"' not in (SCRIPTS / script).read_text():
+        return  # a module of other scripts (the probe harness and groups): compiling is its check
+    p = _run(script, "--help")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "usage" in p.stdout.lower()
