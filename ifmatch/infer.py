@@ -522,6 +522,40 @@ class Fitter:
                 return hit
         inp = self.prepare(shape, seed)
         decision = orient.decide(self, inp, np.random.default_rng([int(seed), ORIENT_STREAM]))
+        best = self._fit_in_frame(inp, decision)
+        if decision.how == "search" and self.cfg.infer.orient_facing_check:
+            # front/back is the search's main failure: fit the facing turned by 180 degrees in full as well and
+            # keep the lower final Chamfer, compared in file units (each frame has its own normalisation)
+            turned = orient.turned_decision(decision, np.asarray(shape.vertices, np.float64))
+            other = self._fit_in_frame(self.prepare(shape, seed), turned)
+            scores = [best["file_score"], other["file_score"]]
+            keep_turned = other["file_score"] < best["file_score"]
+            other["timings"]["orient"] += best["timings"]["orient"]
+            for k in ("init", "stage1", "stage2"):
+                other["timings"][k] += best["timings"][k]
+            best["timings"] = dict(other["timings"])
+            if keep_turned:
+                best = other
+            best["facing_check"] = {"kept": "turned" if keep_turned else "search", "file_scores": scores}
+        inp, decision, score, R, tpl = best["inp"], best["decision"], best["score"], best["rotation"], best["tpl"]
+        extra = self._orientation_and_quality(inp, decision, R, tpl, score)
+        if "facing_check" in best:
+            extra["orientation"]["facing_check"] = best["facing_check"]
+        res = FitResult(latent=best["latent"], rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
+                        history=best["history"], timings=best["timings"], score=float(score), start=best["start"],
+                        n_starts=best["n_starts"], **extra)
+        self.cache.put(key, res)
+        return res
+
+    def _fit_in_frame(self, inp: FitInput, decision) -> dict:
+        """Steps 1-4 of one prepared input in the frame of an orientation ``decision``: every start, best kept.
+
+        Returns a dict with the kept start's ``latent``, ``rotation``, ``score`` (normalised units),
+        ``file_score`` (the same Chamfer in the input's file units: comparable across frames), ``tpl`` (dense
+        deformed template, input frame), ``history``, ``start``, ``n_starts``, ``timings``, and the ``inp``
+        and ``decision`` it belongs to.
+        """
+        shape = inp.shape
         if decision.how != "canonical":  # the input normalised in the decided frame (its bbox is that frame's)
             inp.normalisation = decision.normalisation
             inp.points = decision.normalisation.apply(np.asarray(shape.vertices, np.float64))
@@ -543,12 +577,10 @@ class Fitter:
             if best is None or score < best[0]:
                 best = (score, z2, st.rotation, h1, h2, k)
         score, z2, R, h1, h2, k_best = best
-        tpl = self.template_in_input_frame(inp, z2, R)
-        res = FitResult(latent=z2, rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
-                        history={"stage1": h1, "stage2": h2}, timings=timings, score=float(score), start=int(k_best),
-                        n_starts=len(starts), **self._orientation_and_quality(inp, decision, R, tpl, score))
-        self.cache.put(key, res)
-        return res
+        return {"latent": z2, "rotation": R, "score": float(score),
+                "file_score": float(score) * float(inp.normalisation.scale) ** 2,
+                "tpl": self.template_in_input_frame(inp, z2, R), "history": {"stage1": h1, "stage2": h2},
+                "start": int(k_best), "n_starts": len(starts), "timings": timings, "inp": inp, "decision": decision}
 
     def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
                                  score: float) -> dict:

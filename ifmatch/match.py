@@ -129,6 +129,8 @@ def row_quality(fit) -> dict:
     """A fit's quality figure and chosen frame as flat fields (the benchmark rows' ``quality_*`` columns)."""
     o = fit.orientation or {}
     extra = {k: o[k] for k in ("how", "up_axis", "tilt_deg", "yaw_deg", "unit") if k in o}
+    if o.get("facing_check"):
+        extra["facing_kept"] = o["facing_check"]["kept"]
     return {**fit.quality, **extra, "rotation": " ".join(f"{x:.6f}" for x in np.asarray(fit.rotation).ravel())}
 
 
@@ -141,6 +143,10 @@ def describe_fit(who: str, fit) -> str:
     how = {"search": "decided", "given": "given", "canonical": "taken as is (--canonical)"}.get(o["how"], o["how"])
     line = (f"{who}: frame {how}: up {o['up_axis']} (tilt {o['tilt_deg']:.0f} deg), yaw {o['yaw_deg']:.0f} deg, "
             f"{o['unit']} (height {o['height']:.4g}), offset ({off})")
+    fc = o.get("facing_check")
+    if fc:
+        line += (f"; facing checked by a second full fit turned 180 deg: kept the "
+                 f"{'turned' if fc['kept'] == 'turned' else 'searched'} facing")
     if q:
         line += (f"; fit quality: chamfer {q['chamfer_rel']:.4f} of the radius, {100 * q['unexplained']:.1f}% of "
                  f"points unexplained" + (f", orientation margin {q['margin']:.2f}" if np.isfinite(q["margin"]) else ""))

@@ -44,7 +44,7 @@ from .errors import InputError
 
 __all__ = ["AXES", "axis_vector", "up_to_y", "yaw_rotation", "hypotheses", "frame_normalisation",
            "coarse_scores", "fit_energies", "rule_score", "refine", "decide", "Decision", "describe",
-           "rotation_angle_deg", "fit_quality", "is_poor", "RULES"]
+           "rotation_angle_deg", "fit_quality", "is_poor", "RULES", "turned_decision"]
 
 AXES = ORIENT_AXES
 #: a scoring rule: weights of the terms of :func:`fit_energies` in :func:`rule_score`
@@ -462,6 +462,14 @@ class Decision:
     scores: list = field(default_factory=list)
     margin: float = float("nan")
     seconds: float = 0.0
+
+
+def turned_decision(decision: Decision, vertices: np.ndarray) -> Decision:
+    """``decision`` with the facing turned by 180 degrees about the decided up axis (its front/back partner),
+    the normalisation recomputed in that frame (``infer.orient_facing_check`` fits both in full)."""
+    R = yaw_rotation(180.0) @ np.asarray(decision.rotation, np.float64)
+    return Decision(R, frame_normalisation(vertices, R), decision.how, scores=decision.scores,
+                    margin=decision.margin, seconds=0.0)
 
 
 def given_rotation(points: np.ndarray, up: str | None, yaw: float | None) -> np.ndarray:

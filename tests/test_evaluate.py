@@ -760,3 +760,33 @@ def test_cli_fits_go_to_a_cache_under_out_and_a_rerun_refits_nothing(bench, tmp_
         M.Matcher.match = real
     assert calls == [] and fits() == first
     assert "3 rows reused" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_fit_shards_fit_each_shape_once_and_the_scoring_run_refits_nothing(bench, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["evaluate", "--benchmark", str(bench["root"]), "--clean", str(bench["clean"]), "--out", str(out),
+            "--methods", "ifmatch,euclidean", "--variants", "remeshed", "--no-progress", *FAST_FIT]
+
+    def run(*extra):
+        args = _parser().parse_args(argv + list(extra))
+        return args.func(args)
+
+    def fits():
+        return {p.name: p.stat().st_mtime_ns for p in (out / "fits").rglob("*.npz")}
+
+    assert run("--fit-shard", "1/2") == 0
+    one = fits()
+    assert len(one) == 2 and not (out / "results.json").exists()  # 3 shapes dealt out: 2 + 1, no scoring
+    assert run("--fit-shard", "2/2") == 0
+    both = fits()
+    assert len(both) == 3 and all(both[k] == v for k, v in one.items())
+    assert "share 2/2" in capsys.readouterr().out
+    assert run() == 0 and fits() == both  # the scoring run reuses every fit
+    assert json.loads((out / "results.json").read_text())["summary"]["remeshed"]["ifmatch"]["n_ok"] > 0
+    with pytest.raises(SystemExit):
+        _parser().parse_args(argv + ["--fit-shard", "3/2"])
+    with pytest.raises(InputError, match="no learned method"):
+        args = _parser().parse_args(argv[:-len(FAST_FIT)] + ["--fit-shard", "1/1"])
+        args.methods = "euclidean"
+        args.func(args)

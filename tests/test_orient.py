@@ -247,3 +247,65 @@ def test_benchmark_rows_carry_the_quality_and_the_rotation():
     assert ex["quality_source_chamfer_rel"] == 0.02 and ex["quality_target_poor"] is False
     assert ex["quality_source_up_axis"] == "z" and ex["quality_source_yaw_deg"] == 30.0
     np.testing.assert_allclose(np.array(ex["quality_source_rotation"].split(), float).reshape(3, 3), R, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the facing check (infer.orient_facing_check): a second full fit turned by 180 degrees about up
+def _decide_as(monkeypatch, rotation, how="search"):
+    def decide(fitter, inp, rng):
+        v = np.asarray(inp.shape.vertices, np.float64)
+        return orient.Decision(np.asarray(rotation, np.float64), orient.frame_normalisation(v, rotation), how,
+                               margin=0.5)
+    monkeypatch.setattr(orient, "decide", decide)
+
+
+def test_turned_decision_is_the_180_degree_partner_about_up():
+    R = orient.yaw_rotation(40) @ orient.up_to_y(np.array([0, 0, 1.0]))
+    v = np.random.default_rng(0).normal(size=(300, 3)) * [1, 3, 0.5] + [4, 0, -2]
+    t = orient.turned_decision(orient.Decision(R, orient.frame_normalisation(v, R), "search"), v)
+    np.testing.assert_allclose(t.rotation.T @ [0, 1, 0], R.T @ [0, 1, 0], atol=1e-12)  # same up
+    assert abs(orient.rotation_angle_deg(t.rotation @ R.T) - 180.0) < 1e-6
+    ref = orient.frame_normalisation(v, t.rotation)
+    np.testing.assert_allclose(t.normalisation.centre, ref.centre) and np.testing.assert_allclose(
+        t.normalisation.scale, ref.scale)
+
+
+def test_facing_check_keeps_the_lower_chamfer_in_file_units(loaded, body, monkeypatch):
+    model, cfg, tpl = loaded
+    R = orient.yaw_rotation(180.0)
+    _decide_as(monkeypatch, R)
+    fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
+    off = Fitter(model, apply_overrides(cfg, fast), tpl).fit(body, use_cache=False)
+    assert "facing_check" not in off.orientation
+    np.testing.assert_allclose(off.rotation, R)
+    on = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_check=true"]), tpl).fit(body, use_cache=False)
+    fc = on.orientation["facing_check"]
+    a, b = fc["file_scores"]
+    assert math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0
+    assert fc["kept"] == ("turned" if b < a else "search")
+    expect = np.eye(3) if fc["kept"] == "turned" else R
+    np.testing.assert_allclose(on.rotation, expect, atol=1e-9)
+    # the kept fit's own score, in the kept frame's normalised units
+    assert math.isclose(on.score * on.normalisation.scale ** 2, min(a, b), rel_tol=1e-9)
+    # a search kept its own facing gives the same fit as without the check
+    if fc["kept"] == "search":
+        np.testing.assert_array_equal(on.template_deformed, off.template_deformed)
+    # only a searched frame is checked: a given one is the user's
+    _decide_as(monkeypatch, R, how="given")
+    given = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_check=true"]), tpl).fit(
+        body, use_cache=False)
+    assert "facing_check" not in given.orientation
+
+
+def test_the_shipped_model_turns_a_back_to_front_decision_around(body, monkeypatch):
+    # a body whose search ended facing backwards (the decision turned by 180 degrees from the truth): the
+    # second full fit at the turned facing fits better, and the check keeps it
+    tf = random_transform(np.random.default_rng(3))
+    shape = Shape(vertices=tf.apply(body.vertices), faces=body.faces, name="filed")
+    truth = np.asarray(tf.rotation).T  # file -> canonical
+    _decide_as(monkeypatch, orient.yaw_rotation(180.0) @ truth)
+    m = Matcher(overrides=["infer.stage1_steps=40", "infer.stage2_steps=80", "infer.n_restarts=1",
+                           "infer.orient_facing_check=true"])
+    res = m.fit(shape)
+    assert res.orientation["facing_check"]["kept"] == "turned", res.orientation["facing_check"]
+    assert orient.rotation_angle_deg(res.rotation @ truth.T) < 1e-6

@@ -578,6 +578,8 @@ def _cli(args: argparse.Namespace) -> int:
                                    cache_dir=args.out / "fits")
     for n in notes:
         print(f"note: {n}", file=sys.stderr)
+    if args.fit_shard is not None:
+        return fit_shard(plan, methods, *args.fit_shard, progress=not args.no_progress)
     pairs = args.pairs if args.pairs is not None else plan.meta.get("default_pairs", "consecutive")
     try:
         baselines = [s.strip() for s in args.baselines.split(",") if s.strip()] if args.baselines else None
@@ -589,6 +591,37 @@ def _cli(args: argparse.Namespace) -> int:
         return 130
     print((res.out_dir / "table.md").read_text())
     print(f"wrote {', '.join(sorted(res.files))} to {res.out_dir}")
+    return 0
+
+
+def _parse_shard(text: str) -> tuple[int, int]:
+    k, sep, n = text.partition("/")
+    try:
+        k_, n_ = int(k), int(n)
+    except ValueError:
+        k_, n_ = 0, 0
+    if not sep or n_ < 1 or not 1 <= k_ <= n_:
+        raise argparse.ArgumentTypeError(f"expected K/N with 1 <= K <= N, got {text!r}")
+    return k_, n_
+
+
+def fit_shard(plan: Plan, methods: dict[str, Callable], k: int, n: int, *, progress: bool = True) -> int:
+    """Fit the ``k``-th of ``n`` shares of the plan's input shapes with each learned method, into its fit cache.
+
+    The shapes of every job (sources and targets, sorted by key) are dealt out in turn; ``n`` processes with
+    ``k = 1..n`` fit all of them once, and a run of the same command without ``--fit-shard`` then scores
+    every pair from the cached fits. Returns the exit status.
+    """
+    learned = {name: m for name, m in methods.items() if hasattr(m, "fit")}
+    if not learned:
+        raise InputError("--fit-shard: no learned method among --methods (nothing to fit)")
+    inp = load_inputs(plan)
+    keys = sorted(inp.shapes)[k - 1::n]
+    for name, m in learned.items():
+        for key in tqdm(keys, desc=f"fit {name} {k}/{n}", unit="shape", disable=not progress):
+            m.fit(inp.shapes[key][0])
+    print(f"fitted {len(keys)} of {len(inp.shapes)} shapes (share {k}/{n}) with {', '.join(learned)}; "
+          f"rerun without --fit-shard to score the pairs")
     return 0
 
 
@@ -657,5 +690,8 @@ def add_cli(subparsers: Any) -> None:
                         "every point, the Princeton protocol)")
     p.add_argument("--bootstrap", type=_positive_int, default=10_000, metavar="N",
                    help="bootstrap resamples of the pairs for the 95%% intervals (default 10000, seed 0)")
+    p.add_argument("--fit-shard", type=_parse_shard, default=None, metavar="K/N",
+                   help="only fit the K-th of N shares of the input shapes into OUT/fits and stop (run K=1..N "
+                   "in N processes, then the same command without it scores every pair from those fits)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cli)
