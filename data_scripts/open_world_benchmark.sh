@@ -29,6 +29,13 @@ for M in shipped wide; do
     --checkpoint $CK --canonical --out $OUT/test_canonical_$M
 done
 ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods euclidean,zoomout --out $OUT/test_baselines
+# the corrupted variants: shipped model, orientation given; Euclidean NN on the files as written
+for V in noisy_cloud partial outliers_noise clutter; do
+  ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+    --variants $V --methods ifmatch,euclidean --canonical --out $OUT/test_canonical_shipped_corrupted/$V --no-progress
+done
+ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 --methods euclidean \
+  --out $OUT/test_baselines_all_variants --no-progress
 python data_scripts/compare_runs.py $OUT/test_canonical_shipped/results.csv $OUT/test_canonical_wide/results.csv \
   --labels shipped,wide --out $OUT/test_canonical_shipped_vs_wide.md
 for M in shipped wide; do
