@@ -90,6 +90,37 @@ def test_every_ifmatch_command_of_reproduce_cpu_parses():
             assert args.resume, f"reproduce_cpu.sh must resume its trainings: {' '.join(argv)}"
 
 
+def test_every_ifmatch_command_of_the_open_world_recipe_parses():
+    """The open-world recipe's commands with its shell variables filled in (loop variables by one value)."""
+    import re
+    import shlex
+
+    from ifmatch.cli import build_parser
+
+    text = (SCRIPTS / "open_world_benchmark.sh").read_text().replace("\\\n", " ")
+    values = dict(re.findall(r"^([A-Z]+)=\$?\{?([^}\n]*?)\}?$", text, flags=re.M))
+    values.update({"OUT": "results/open_world", "M": "shipped", "V": "noisy_cloud", "CK": "ifmatch/assets/model_cpu.pt",
+                   "K": "1", "S": "test"})
+    values["EV"] = values["EV"].strip('"')
+    parser = build_parser()
+    n = 0
+    for line in (ln.strip() for ln in text.splitlines()):
+        if line.startswith("[ ") and "||" in line:
+            line = line.split("||", 1)[1].strip()
+        if not line.startswith("ifmatch "):
+            continue
+        line = re.sub(r"\$\{?([A-Z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
+        argv = shlex.split(line, comments=True)
+        assert not any("$" in a for a in argv), line
+        try:
+            args = parser.parse_args(argv[1:])
+        except SystemExit:
+            pytest.fail(f"open_world_benchmark.sh: `{line}` does not parse")
+        assert getattr(args, "func", None), argv
+        n += 1
+    assert n >= 10
+
+
 def test_canonical_frame_benchmark_inverts_each_files_transform(tmp_path):
     import numpy as np
     import trimesh
