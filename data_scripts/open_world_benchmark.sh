@@ -7,6 +7,8 @@ OW=data/open_world
 SHIPPED=ifmatch/assets/model_cpu.pt
 WIDE=ifmatch/assets/model_wide.pt
 EV="--pairs 48 --eval-points 1000 --variants remeshed --no-progress"
+# an evaluate command in two processes: each fits half of the shapes (--fit-shard), then one run scores the pairs
+sharded() { "$@" --fit-shard 1/2 & local a=$!; "$@" --fit-shard 2/2 & local b=$!; wait $a; wait $b; "$@"; }
 # 24 test + 12 validation bodies, held out by construction, each file under its own facing/up axis/unit/offset
 [ -f $OW/open_world.json ] || ifmatch data open-world --out $OW --n-bodies 24 --n-val 12 --seed 0
 # the same files with their transforms undone: poses and shapes alone, apart from the orientation decision
@@ -42,9 +44,16 @@ for M in shipped wide; do
   python data_scripts/compare_runs.py $OUT/test_baselines/results.csv $OUT/test_canonical_$M/results.csv \
     --labels zoomout,$M --method zoomout --other-method ifmatch --out $OUT/test_canonical_${M}_vs_zoomout.md
 done
-# the default pipeline on the files as written: orientation search on
-ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+# the default pipeline on the files as written: orientation search and facing check on (two shares of the fits
+# side by side, then the scoring run); and without the facing check (the search alone), for the paired difference
+sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_search_wide --no-progress
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --out $OUT/test_search_wide
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+  --checkpoint $WIDE --set infer.orient_facing_check=false --out $OUT/test_search_wide_nocheck
+python data_scripts/compare_runs.py $OUT/test_search_wide_nocheck/results.csv $OUT/test_search_wide/results.csv \
+  --labels search,search+facing --out $OUT/test_search_wide_nocheck_vs_facing.md
 # the closed-world table at 20 bodies (the classic family's 20 test bodies, re-meshed; canonical frame)
 [ -f data/humans_cpu/split.json ] || ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 \
   --topology notoes_collapse10pc --family classic

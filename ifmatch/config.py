@@ -324,9 +324,10 @@ class InferConfig:
     orient_rule: str = "chamfer"
     orient_local: bool = False
     # after the search, fit the decided frame turned by 180 degrees about up in full too and keep the fit with
-    # the lower final Chamfer in file units (front/back is what the short fits of the search get wrong most;
-    # costs a second full fit)
-    orient_facing_check: bool = False
+    # the lower final Chamfer in file units: front/back is what the short fits of the search get wrong most
+    # (open-world validation bodies: 1 of 2 back-to-front decisions turned around, none broken); costs a
+    # second full fit. Only a searched frame is checked (not --up/--yaw/--canonical)
+    orient_facing_check: bool = True
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
     # bodies: docs/results/orientation/table.md)

@@ -107,6 +107,8 @@ def test_every_ifmatch_command_of_the_open_world_recipe_parses():
     for line in (ln.strip() for ln in text.splitlines()):
         if line.startswith("[ ") and "||" in line:
             line = line.split("||", 1)[1].strip()
+        if line.startswith("sharded "):  # the script's function: the command, twice with --fit-shard, then plain
+            line = line[len("sharded "):]
         if not line.startswith("ifmatch "):
             continue
         line = re.sub(r"\$\{?([A-Z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)

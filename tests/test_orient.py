@@ -275,7 +275,8 @@ def test_facing_check_keeps_the_lower_chamfer_in_file_units(loaded, body, monkey
     R = orient.yaw_rotation(180.0)
     _decide_as(monkeypatch, R)
     fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
-    off = Fitter(model, apply_overrides(cfg, fast), tpl).fit(body, use_cache=False)
+    off = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_check=false"]), tpl).fit(
+        body, use_cache=False)
     assert "facing_check" not in off.orientation
     np.testing.assert_allclose(off.rotation, R)
     on = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_check=true"]), tpl).fit(body, use_cache=False)
