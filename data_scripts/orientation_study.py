@@ -288,10 +288,14 @@ def report(cache: Path) -> int:
     if (OUT / "bench.json").exists():
         B = json.loads((OUT / "bench.json").read_text())
         lines += ["", "## Seconds per shape, default fit with the search vs --canonical (bench.json, side by side)", ""]
-        lines += [f"- {r['name']}: search {r['search_total_s']:.0f} s (of which the orientation search "
-                  f"{r['search_orient_s']:.0f} s), --canonical on the clean body {r['canonical_total_s']:.0f} s; "
-                  f"decision error {r['err_deg']:.0f} deg" for r in B["rows"]]
-        lines.append(f"- mean ratio {B['ratio_total']:.2f}")
+        lines += [f"- {r['name']}: default {r['search_total_s']:.0f} s (of which the orientation search "
+                  f"{r['search_orient_s']:.0f} s)"
+                  + (f", search without the facing check {r['search_alone_total_s']:.0f} s"
+                     if "search_alone_total_s" in r else "")
+                  + f", --canonical on the clean body {r['canonical_total_s']:.0f} s; decision error "
+                  f"{r['err_deg']:.0f} deg" for r in B["rows"]]
+        lines.append(f"- mean ratio {B['ratio_total']:.2f}"
+                     + (f" (search without the facing check: {B['ratio_alone']:.2f})" if "ratio_alone" in B else ""))
     OUT.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(OUT / "table.md", ("\n".join(lines) + "\n").encode())
     js = {s: {"rows": r["rows"], "local": r["local"], "pairs": r["pairs"]} for s, r in res.items()}
@@ -324,13 +328,16 @@ def figure(res: dict, path: Path) -> None:
 
 
 def bench(n: int, out: Path) -> int:
-    """Seconds per shape of the default fit with the search and of ``--canonical`` fits, side by side.
+    """Seconds per shape of the default fit (search + facing check), the search alone and ``--canonical``.
 
-    For each of ``n`` test bodies, alternately: the default fit (``infer.orient=search``) of the body under its
-    file conventions, and the ``--canonical`` fit of the same body in the canonical frame (what today's fit
-    costs). Both with the default inference settings of the shipped model.
+    For each of ``n`` test bodies, one after the other: the default fit (``infer.orient=search`` with
+    ``infer.orient_facing_check``) of the body under its file conventions, the same without the facing check,
+    and the ``--canonical`` fit of the same body in the canonical frame (what a fit without any search costs).
+    All with the default inference settings of the shipped model.
     """
-    search, canon = Matcher(), Matcher(overrides=["infer.orient=canonical"])
+    search = Matcher()
+    alone = Matcher(overrides=["infer.orient_facing_check=false"])
+    canon = Matcher(overrides=["infer.orient=canonical"])
     rows = []
     for i, name in enumerate(bodies("test", n)):
         clean = load_shape(DATA / "meshes" / f"{name}.ply")
@@ -339,15 +346,22 @@ def bench(n: int, out: Path) -> int:
         t0 = time.perf_counter()
         rs = search.fitter.fit(filed, use_cache=False)
         t1 = time.perf_counter()
-        rc = canon.fitter.fit(clean, use_cache=False)
+        ra = alone.fitter.fit(filed, use_cache=False)
         t2 = time.perf_counter()
+        rc = canon.fitter.fit(clean, use_cache=False)
+        t3 = time.perf_counter()
         rows.append({"name": name, "search_total_s": t1 - t0, "search_orient_s": rs.timings["orient"],
-                     "canonical_total_s": t2 - t1, "err_deg": orient.rotation_angle_deg(rs.rotation @ tf.rotation),
+                     "search_alone_total_s": t2 - t1, "canonical_total_s": t3 - t2,
+                     "err_deg": orient.rotation_angle_deg(rs.rotation @ tf.rotation),
+                     "err_deg_alone": orient.rotation_angle_deg(ra.rotation @ tf.rotation),
+                     "facing_kept": rs.orientation.get("facing_check", {}).get("kept"),
                      "quality_search": rs.quality, "quality_canonical": rc.quality})
         print(json.dumps(rows[-1], default=float), flush=True)
-    r = {"rows": rows, "ratio_total": float(np.mean([x["search_total_s"] / x["canonical_total_s"] for x in rows]))}
+    r = {"rows": rows,
+         "ratio_total": float(np.mean([x["search_total_s"] / x["canonical_total_s"] for x in rows])),
+         "ratio_alone": float(np.mean([x["search_alone_total_s"] / x["canonical_total_s"] for x in rows]))}
     atomic_write_bytes(out / "bench.json", json.dumps(r, indent=1, default=float).encode())
-    print("mean ratio (search / canonical)", r["ratio_total"])
+    print("mean ratio (default / canonical)", r["ratio_total"], "(search alone / canonical)", r["ratio_alone"])
     return 0
 
 
