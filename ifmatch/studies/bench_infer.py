@@ -46,7 +46,8 @@ def add_infer_arguments(p: argparse.ArgumentParser) -> None:
                    help="solve only this many distance rows and extrapolate the one-off setup time "
                         "(default: every row the 13k-vertex map needs, i.e. the real cost)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="inference override, e.g. --set infer.stage2_steps=100 (repeatable)")
+                   help="inference override, e.g. --set infer.stage2_steps=100 (repeatable); the fit runs in the body's "
+                        "own frame (infer.orient=canonical) unless --set infer.orient=search")
 
 
 def _fresh_fitter(cfg, work: Path) -> Fitter:
@@ -72,16 +73,22 @@ def _setup(args: argparse.Namespace, work: Path, rec: dict[str, Any]):
     if ckpt is None and not tiny and (ASSETS_DIR / "model_cpu.pt").exists():
         ckpt = ASSETS_DIR / "model_cpu.pt"
     t0 = time.perf_counter()
+    # the body is generated upright in the model's frame: time the fit itself, not the orientation search (and
+    # its facing check, ~3x a fit), unless asked for with --set infer.orient=search
+    overrides = list(args.overrides)
+    if not any(o.replace(" ", "").startswith("infer.orient=") for o in overrides):
+        overrides = ["infer.orient=canonical"] + overrides
     if ckpt is not None:
-        fitter = Matcher(ckpt, overrides=args.overrides).fitter
+        fitter = Matcher(ckpt, overrides=overrides).fitter
         cfg = fitter.cfg
         rec["model"] = f"checkpoint {ckpt}"
     else:
-        cfg = apply_overrides(get_preset(preset), args.overrides)
+        cfg = apply_overrides(get_preset(preset), overrides)
         fitter = _fresh_fitter(cfg, work)
         rec["model"] = (f"freshly initialised {cfg.name}-preset model (untrained; per-step cost as trained, "
                         "early stopping may end at other steps)")
     configure_threads(args.threads)  # the package's policy (docs/threads.md); --threads overrides it
+    rec["orient"] = cfg.infer.orient
     rec["model_setup_seconds"] = time.perf_counter() - t0
     topology = "notoes_collapse10pc" if tiny else "anny-noeyes-notongue"
     if ckpt is None and cfg.data.topology == topology:  # the template's folder already holds such a body
