@@ -49,7 +49,11 @@ done
 sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_search_wide --no-progress
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+  --out $OUT/test_default_shipped
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --out $OUT/test_search_wide
+python data_scripts/compare_runs.py $OUT/test_default_shipped/results.csv $OUT/test_search_wide/results.csv \
+  --labels shipped,wide --out $OUT/test_default_shipped_vs_wide.md
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --set infer.orient_facing_check=false --out $OUT/test_search_wide_nocheck
 python data_scripts/compare_runs.py $OUT/test_search_wide_nocheck/results.csv $OUT/test_search_wide/results.csv \
