@@ -180,3 +180,36 @@ def test_every_data_script_compiles_and_answers_help(script):
     p = _run(script, "--help")
     assert p.returncode == 0, p.stderr[-2000:]
     assert "usage" in p.stdout.lower()
+
+
+def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
+    import csv as csv_
+
+    import numpy as np
+
+    from ifmatch.orient import yaw_rotation
+
+    truth = {f"remeshed/s{i}": yaw_rotation(37.0 * i) for i in range(3)}
+    # s0 decided right, s1 decided back to front and turned right by the check, s2 right but turned wrong
+    kept = {"remeshed/s0": (truth["remeshed/s0"].T, "search"),
+            "remeshed/s1": (truth["remeshed/s1"].T, "turned"),
+            "remeshed/s2": (yaw_rotation(180.0) @ truth["remeshed/s2"].T, "turned")}
+    (tmp_path / "transforms.json").write_text(json.dumps({k: {"rotation": v.tolist()} for k, v in truth.items()}))
+    fields = ["variant", "method", "status", "source", "target"] + [
+        f"quality_{s}_{f}" for s in ("source", "target") for f in ("rotation", "facing_kept")]
+    with open(tmp_path / "results.csv", "w", newline="") as f:
+        w = csv_.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for a, b in (("s0", "s1"), ("s1", "s2")):
+            row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
+            for side, n in (("source", a), ("target", b)):
+                R, k = kept[f"remeshed/{n}"]
+                row[f"quality_{side}_rotation"] = " ".join(f"{x:.9f}" for x in np.ravel(R))
+                row[f"quality_{side}_facing_kept"] = k
+            w.writerow(row)
+    p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
+             str(tmp_path / "transforms.json"))
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s == {"shapes": 3, "within_30_search": 2, "within_30_kept": 2, "over_90_search": 1, "over_90_kept": 1,
+                 "turned": 2, "turned_right": 1, "turned_wrong": 1}

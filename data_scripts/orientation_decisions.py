@@ -1,0 +1,106 @@
+"""How right were the orientation decisions of an ``ifmatch evaluate`` run on an open-world benchmark?
+
+Each benchmark row carries the rotation each shape was fitted at (``quality_source_rotation`` /
+``quality_target_rotation``: file frame -> canonical) and which facing the facing check kept
+(``quality_*_facing_kept``); the benchmark's ``transforms.json`` holds every file's true transform
+(``ifmatch.data.openworld.FileTransform``). Per shape this prints the angle between the kept rotation and the
+truth, the same for the search's own decision (the kept one turned back when the check turned it), and a
+summary: shapes within 30 degrees, back to front or upside down (over 90 degrees), before and after the
+check, and how many decisions the check turned right and wrong.
+
+    python data_scripts/orientation_decisions.py results/open_world/test_search_wide
+    python data_scripts/orientation_decisions.py OUT --transforms data/open_world/test/bench/transforms.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ifmatch.orient import rotation_angle_deg, yaw_rotation
+
+
+def shape_decisions(results_csv: Path, method: str = "ifmatch") -> dict[str, dict]:
+    """``{"<variant>/<shape>": {"rotation": (3, 3), "kept": "search" | "turned" | None}}`` from the rows."""
+    out: dict[str, dict] = {}
+    with open(results_csv, newline="") as f:
+        for row in csv.DictReader(f):
+            if row.get("method") != method or row.get("status") != "ok":
+                continue
+            for side, name in (("source", row["source"]), ("target", row["target"])):
+                rot = row.get(f"quality_{side}_rotation") or ""
+                if not rot.strip():
+                    continue
+                R = np.array([float(x) for x in rot.split()], np.float64).reshape(3, 3)
+                kept = row.get(f"quality_{side}_facing_kept") or None
+                out[f"{row['variant']}/{name}"] = {"rotation": R, "kept": kept}
+    return out
+
+
+def errors(decisions: dict[str, dict], transforms: dict) -> list[dict]:
+    """Per shape: the kept rotation's angle to the truth and the search's own (before the facing check)."""
+    rows = []
+    for key in sorted(decisions):
+        if key not in transforms:
+            raise SystemExit(f"orientation_decisions: {key} is not in the transforms file")
+        truth = np.asarray(transforms[key]["rotation"], np.float64)  # x_file = s R x_clean + o
+        R = decisions[key]["rotation"]
+        kept = decisions[key]["kept"]
+        R_search = yaw_rotation(180.0) @ R if kept == "turned" else R
+        rows.append({"shape": key, "kept": kept, "error_deg": rotation_angle_deg(R @ truth),
+                     "search_error_deg": rotation_angle_deg(R_search @ truth)})
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    n = len(rows)
+    s = np.array([r["search_error_deg"] for r in rows])
+    k = np.array([r["error_deg"] for r in rows])
+    return {"shapes": n, "within_30_search": int((s < 30).sum()), "within_30_kept": int((k < 30).sum()),
+            "over_90_search": int((s > 90).sum()), "over_90_kept": int((k > 90).sum()),
+            "turned": sum(r["kept"] == "turned" for r in rows),
+            "turned_right": int(((s > 90) & (k < 90)).sum()), "turned_wrong": int(((s < 90) & (k > 90)).sum())}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("results", type=Path, help="an `ifmatch evaluate` output folder (or its results.csv)")
+    ap.add_argument("--transforms", type=Path, default=None,
+                    help="the benchmark's transforms.json (default: next to the benchmark recorded in results.json)")
+    ap.add_argument("--method", default="ifmatch")
+    a = ap.parse_args(argv)
+    csv_path = a.results / "results.csv" if a.results.is_dir() else a.results
+    if not csv_path.is_file():
+        print(f"orientation_decisions: {csv_path}: no such file", file=sys.stderr)
+        return 2
+    tpath = a.transforms
+    if tpath is None:
+        meta = json.loads((csv_path.parent / "results.json").read_text())["meta"]
+        tpath = Path(meta["benchmark_dir"]) / "transforms.json"
+    if not tpath.is_file():
+        print(f"orientation_decisions: {tpath}: no such file (pass --transforms)", file=sys.stderr)
+        return 2
+    rows = errors(shape_decisions(csv_path, a.method), json.loads(tpath.read_text()))
+    if not rows:
+        print("orientation_decisions: no row with a recorded rotation", file=sys.stderr)
+        return 2
+    print("| shape | facing kept | search error (deg) | kept error (deg) |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['shape']} | {r['kept'] or '-'} | {r['search_error_deg']:.0f} | {r['error_deg']:.0f} |")
+    s = summary(rows)
+    print(f"\n{s['shapes']} shapes: within 30 deg {s['within_30_search']} -> {s['within_30_kept']} (search -> kept), "
+          f"over 90 deg {s['over_90_search']} -> {s['over_90_kept']}; the facing check turned {s['turned']}: "
+          f"{s['turned_right']} right, {s['turned_wrong']} wrong")
+    print(json.dumps(s))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
