@@ -38,6 +38,12 @@ for V in noisy_cloud partial outliers_noise clutter; do
 done
 ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 --methods euclidean \
   --out $OUT/test_baselines_all_variants --no-progress
+# the trimmed Chamfer (infer.chamfer_trim=0.1: the farthest 10% of input -> template distances left out of Eq. 10)
+for V in clutter outliers_noise remeshed; do
+  ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+    --variants $V --methods ifmatch,euclidean --canonical --set infer.chamfer_trim=0.1 \
+    --out $OUT/test_canonical_shipped_corrupted/${V}_trim0.1 --no-progress
+done
 python data_scripts/compare_runs.py $OUT/test_canonical_shipped/results.csv $OUT/test_canonical_wide/results.csv \
   --labels shipped,wide --out $OUT/test_canonical_shipped_vs_wide.md
 for M in shipped wide; do
