@@ -65,10 +65,12 @@ sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_default_wide_noisy_cloud --no-progress
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/test_default_wide_noisy_cloud --no-progress
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
-  --variants noisy_cloud --methods ifmatch,euclidean --out $OUT/test_default_shipped_noisy_cloud --no-progress
-python data_scripts/compare_runs.py $OUT/test_canonical_shipped_corrupted/noisy_cloud/results.csv \
-  $OUT/test_default_shipped_noisy_cloud/results.csv --labels given,default --out $OUT/test_default_shipped_noisy_cloud_vs_given.md
+for V in noisy_cloud partial; do
+  sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+    --variants $V --methods ifmatch,euclidean --out $OUT/test_default_shipped_$V --no-progress
+  python data_scripts/compare_runs.py $OUT/test_canonical_shipped_corrupted/$V/results.csv \
+    $OUT/test_default_shipped_$V/results.csv --labels given,default --out $OUT/test_default_shipped_${V}_vs_given.md
+done
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --set infer.orient_facing_check=false --out $OUT/test_search_wide_nocheck
 python data_scripts/compare_runs.py $OUT/test_search_wide_nocheck/results.csv $OUT/test_search_wide/results.csv \
@@ -85,7 +87,8 @@ done
 python data_scripts/compare_runs.py $OUT/closed20_shipped/results.csv $OUT/closed20_wide/results.csv \
   --labels shipped,wide --out $OUT/closed20_shipped_vs_wide.md
 # how right the orientation decisions were, per shape (the README's counts)
-for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud; do
+for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud \
+    test_default_shipped_partial; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
 done
 for R in val_search_wide val_default_wide_noisy_cloud; do
