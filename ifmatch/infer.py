@@ -528,17 +528,14 @@ class Fitter:
             # keep the lower final Chamfer, compared in file units (each frame has its own normalisation)
             turned = orient.turned_decision(decision, np.asarray(shape.vertices, np.float64))
             other = self._fit_in_frame(self.prepare(shape, seed), turned)
+            timings = {k: best["timings"][k] + other["timings"][k] for k in best["timings"]}  # both fits' cost
             scores = [best["file_score"], other["file_score"]]
-            keep_turned = other["file_score"] < best["file_score"]
-            other["timings"]["orient"] += best["timings"]["orient"]
-            for k in ("init", "stage1", "stage2"):
-                other["timings"][k] += best["timings"][k]
-            best["timings"] = dict(other["timings"])
-            if keep_turned:
-                best = other
-            best["facing_check"] = {"kept": "turned" if keep_turned else "search", "file_scores": scores}
-        inp, decision, score, R, tpl = best["inp"], best["decision"], best["score"], best["rotation"], best["tpl"]
-        extra = self._orientation_and_quality(inp, decision, R, tpl, score)
+            keep_turned = scores[1] < scores[0]
+            best = dict(other if keep_turned else best, timings=timings,
+                        facing_check={"kept": "turned" if keep_turned else "search", "file_scores": scores})
+        inp, R, score = best["inp"], best["rotation"], best["score"]
+        tpl = self.template_in_input_frame(inp, best["latent"], R)  # only the kept fit's dense template
+        extra = self._orientation_and_quality(inp, best["decision"], R, tpl, score)
         if "facing_check" in best:
             extra["orientation"]["facing_check"] = best["facing_check"]
         res = FitResult(latent=best["latent"], rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
@@ -551,9 +548,8 @@ class Fitter:
         """Steps 1-4 of one prepared input in the frame of an orientation ``decision``: every start, best kept.
 
         Returns a dict with the kept start's ``latent``, ``rotation``, ``score`` (normalised units),
-        ``file_score`` (the same Chamfer in the input's file units: comparable across frames), ``tpl`` (dense
-        deformed template, input frame), ``history``, ``start``, ``n_starts``, ``timings``, and the ``inp``
-        and ``decision`` it belongs to.
+        ``file_score`` (the same Chamfer in the input's file units: comparable across frames), ``history``,
+        ``start``, ``n_starts``, ``timings``, and the ``inp`` and ``decision`` it belongs to.
         """
         shape = inp.shape
         if decision.how != "canonical":  # the input normalised in the decided frame (its bbox is that frame's)
@@ -579,8 +575,8 @@ class Fitter:
         score, z2, R, h1, h2, k_best = best
         return {"latent": z2, "rotation": R, "score": float(score),
                 "file_score": float(score) * float(inp.normalisation.scale) ** 2,
-                "tpl": self.template_in_input_frame(inp, z2, R), "history": {"stage1": h1, "stage2": h2},
-                "start": int(k_best), "n_starts": len(starts), "timings": timings, "inp": inp, "decision": decision}
+                "history": {"stage1": h1, "stage2": h2}, "start": int(k_best), "n_starts": len(starts),
+                "timings": timings, "inp": inp, "decision": decision}
 
     def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
                                  score: float) -> dict:

@@ -21,13 +21,13 @@ from ..train import load_training_set, train
 
 __all__ = ["CANONICAL", "SURFACE_ONLY_OVERRIDES", "DONE_FILE", "read_split", "check_benchmark", "train_or_reuse", "TrainingSets"]
 
-#: The model trained without the field regularisers (no SDR, smoothness or volume): the surface-only,
-#: 3D-CODED-like template baseline (same as ``ifmatch evaluate --methods surface_only``).
 #: The studies score the package's own benchmarks, whose files are in the canonical frame (Y up, facing +Z):
 #: their fits skip the orientation search that ``ifmatch match`` / ``evaluate`` run by default, so the studies'
 #: tables stay those of the method itself (and reproduce the numbers measured before the search existed).
 CANONICAL = "infer.orient=canonical"
 
+#: The model trained without the field regularisers (no SDR, smoothness or volume): the surface-only,
+#: 3D-CODED-like template baseline (same as ``ifmatch evaluate --methods surface_only``).
 SURFACE_ONLY_OVERRIDES: tuple[str, ...] = ("loss.sdr=0", "loss.smooth=0", "loss.vol=0")
 #: Written into a run folder when its training has finished.
 DONE_FILE = "done.json"
