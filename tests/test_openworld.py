@@ -181,3 +181,55 @@ def test_transform_round_trip_and_up_rotation():
     assert np.allclose(U @ [0, 1, 0], [0, 0, 1]) and np.allclose(U @ [0, 0, 1], [0, -1, 0])
     with pytest.raises(InputError):
         openworld.up_rotation("X")
+
+
+def test_predictions_on_outliers_are_charged_in_the_clean_frame(ow, tmp_path):
+    """A prediction on an outlier point of an open-world file is charged through that point's nearest clean
+    vertex *in the clean frame* (the stored transform undone), not through file-frame coordinates (mm, turned,
+    offset): a method that picks outlier points lying next to the true vertex scores as well as the oracle."""
+    from ifmatch.eval.benchmark import evaluate_benchmark
+
+    out, _ = ow
+    bench = out / "test" / "bench"
+    tfs = {k: openworld.FileTransform.from_json(v) for k, v in json.loads((bench / "transforms.json").read_text()).items()}
+
+    def near_outliers(src, tgt):  # the true vertex's nearest *outlier* point where one lies within 5 cm
+        gt_s, gt_t = np.load(bench / f"{src.name}.gt.npy"), np.load(bench / f"{tgt.name}.gt.npy")
+        clean_t = load_mesh(out / "test" / "clean" / "meshes" / f"{tgt.name.split('/')[1]}.ply").vertices
+        x = tfs[tgt.name].invert(tgt.vertices)
+        want = clean_t[np.maximum(gt_s, 0)]
+        d_all, i_all = cKDTree(x).query(want)
+        bad = np.flatnonzero(gt_t < 0)
+        d_out, i_out = cKDTree(x[bad]).query(want)
+        return np.where(d_out < 0.05, bad[i_out], i_all)
+
+    evaluate_benchmark(bench, {"near_outliers": near_outliers}, tmp_path, clean_dir=out / "test" / "clean",
+                       progress=False, variants=["outliers_noise"])
+    rows = json.loads((tmp_path / "results.json").read_text())["rows"]
+    assert len(rows) == 3 and all(r["status"] == "ok" for r in rows)
+    share = sum(r["n_pred_on_clutter"] for r in rows) / sum(r["n_evaluated"] for r in rows)
+    assert share > 0.05  # the charge through outlier points is exercised
+    assert max(r["error_x100"] for r in rows) < 6.0
+
+
+def test_plan_items_carry_the_file_transform_and_depend_on_the_index(ow, tmp_path):
+    import shutil
+
+    from ifmatch.eval.plan import plan_benchmark
+
+    out, _ = ow
+    bench = out / "test" / "bench"
+    plan = plan_benchmark(bench, clean_dir=out / "test" / "clean", variants=["remeshed"])
+    it = plan.jobs[0].src
+    tf = openworld.FileTransform.from_json(json.loads((bench / "transforms.json").read_text())[it.key])
+    assert bench / "variants.json" in it.files and np.allclose(it.to_clean.rotation, tf.rotation)
+    x = np.random.default_rng(0).normal(size=(5, 3))
+    assert np.allclose(it.clean_frame(tf.apply(x)), x)
+    # a malformed transform is a clear error
+    bad = tmp_path / "bench"
+    shutil.copytree(bench, bad)
+    index = json.loads((bad / "variants.json").read_text())
+    del index["entries"][0]["transform"]["rotation"]
+    (bad / "variants.json").write_text(json.dumps(index))
+    with pytest.raises(InputError, match="transform of .* is malformed"):
+        plan_benchmark(bad, clean_dir=out / "test" / "clean")

@@ -16,7 +16,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -58,6 +58,7 @@ class Entry:
     kind: str
     keypoints: Path | None
     source: str | None
+    transform: dict | None = None
 
 
 def _read_index(benchmark_dir: Path) -> dict:
@@ -85,7 +86,9 @@ def load_benchmark(benchmark_dir: str | os.PathLike) -> tuple[dict, dict[str, li
     index : dict
         The parsed ``variants.json``.
     variants : dict variant name -> list of :class:`Entry` (``shape``, ``file``, ``gt``, ``kind``,
-        ``keypoints``, ``source``; paths resolved against ``benchmark_dir``)
+        ``keypoints``, ``source``, ``transform``; paths resolved against ``benchmark_dir``). ``transform``
+        (open-world benchmarks, :mod:`ifmatch.data.openworld`): how the file's frame was made from the clean
+        mesh's (``x_file = scale * rotation @ x_clean + offset``); None: the file is in the clean frame.
     """
     root = Path(benchmark_dir)
     index = _read_index(root)
@@ -99,8 +102,11 @@ def load_benchmark(benchmark_dir: str | os.PathLike) -> tuple[dict, dict[str, li
         if kind not in ("mesh", "cloud"):
             raise InputError(f"{root / 'variants.json'}: entry {i} has kind {kind!r} (expected mesh or cloud)")
         kp = e.get("keypoints")
+        tf = e.get("transform")
+        if tf is not None and not isinstance(tf, dict):
+            raise InputError(f"{root / 'variants.json'}: entry {i} has a transform that is not an object")
         ent = Entry(str(variant), str(shape), root / file, root / gt, kind, root / kp if kp else None,
-                    e.get("source"))
+                    e.get("source"), tf)
         if any(x.shape == ent.shape for x in out.get(ent.variant, [])):
             raise InputError(f"{root / 'variants.json'}: shape {shape!r} listed twice for variant {variant!r}")
         out.setdefault(ent.variant, []).append(ent)
@@ -263,6 +269,11 @@ class Item:
         Data sets with a reference topology: this shape's vertex for each template point.
     files : tuple of Path
         Every file the item's geometry and ground truth come from (for resume keys and the --out check).
+    to_clean : FileTransform or None
+        The file frame's relation to its clean mesh's frame (open-world benchmarks): the evaluation brings
+        the item's points into the clean frame where coordinates are compared with the clean mesh (a
+        prediction on an outlier or clutter point is charged through its nearest clean vertex). None: the
+        file is in the clean mesh's frame.
     """
 
     variant: str
@@ -273,6 +284,11 @@ class Item:
     keypoints: Path | None = None
     template_vertices: np.ndarray | None = None
     files: tuple[Path, ...] = ()
+    to_clean: Any = None
+
+    def clean_frame(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) points of this item's file -> the frame of its clean mesh."""
+        return np.asarray(points, np.float64) if self.to_clean is None else self.to_clean.invert(points)
 
     @property
     def key(self) -> str:
@@ -340,6 +356,19 @@ class Plan:
         return sorted(files)
 
 
+def _file_transform(entry: Entry, benchmark_dir: Path):
+    """The :class:`ifmatch.data.openworld.FileTransform` of an index entry (None without one)."""
+    if entry.transform is None:
+        return None
+    from ifmatch.data.openworld import FileTransform  # only open-world indices carry one
+
+    try:
+        return FileTransform.from_json(entry.transform)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{benchmark_dir / 'variants.json'}: the transform of {entry.variant}/{entry.shape} "
+                         f"is malformed ({type(exc).__name__}: {exc})") from None
+
+
 def group_by_target(jobs: list[Job], targets: Sequence[str], variants: Sequence[str]) -> list[Job]:
     order = {s: n for n, s in enumerate(targets)}
     vorder = {v: n for n, v in enumerate(variants)}
@@ -397,8 +426,12 @@ def plan_benchmark(
     human_kp, kp_file = _humans_keypoints(found, cdir) if keypoints != "none" else ({}, None)
     jobs = []
     for v, ents in by_variant.items():
+        # a file written in a frame of its own (open world) records it in the index: the index is then part
+        # of what the item's rows depend on (resume keys)
         items = [Item(v, e.shape, e.file, e.kind, e.gt, e.keypoints, None,
-                      (e.file, e.gt) + ((e.keypoints,) if e.keypoints else ())) for e in ents]
+                      (e.file, e.gt) + ((e.keypoints,) if e.keypoints else ())
+                      + ((bdir / "variants.json",) if e.transform is not None else ()),
+                      _file_transform(e, bdir)) for e in ents]
         ptw = v in part_to_whole
         for k, (i, j) in enumerate(pair_indices([e.shape for e in ents], pairs, seed, f"variant {v!r}")):
             jobs.append(Job(v, k, items[i], None if ptw else items[j], ents[j].shape,
@@ -464,12 +497,16 @@ class Truth:
     Benchmark variants: ``src_gt`` (n_src,) clean vertex of each source point (-1: none) and ``tgt_gt``
     (n_tgt,) the same for the target's points, or None when the target is the clean mesh. Data sets:
     ``eval_src`` (E,) source vertices with ground truth and ``eval_tgt`` (E,) their true target vertices.
+    ``src_points`` / ``tgt_points``: the source's / target's points in their clean meshes' frame, where
+    the file is in a frame of its own (:attr:`Item.to_clean`); None: the shape's own points.
     """
 
     src_gt: np.ndarray | None = None
     tgt_gt: np.ndarray | None = None
     eval_src: np.ndarray | None = None
     eval_tgt: np.ndarray | None = None
+    src_points: np.ndarray | None = None
+    tgt_points: np.ndarray | None = None
 
 
 @dataclass
@@ -536,7 +573,11 @@ def _job_truth(job: Job, inp: Inputs) -> Truth:
         raise InputError(f"{job.src.gt}: gt reaches vertex {src_gt.max()}, the clean target mesh "
                          f"{job.target!r} has {tgt_clean.n_vertices} (not one topology?)")
     tgt_gt = inp.shapes[job.tgt.key][1] if job.tgt is not None else None
-    return Truth(src_gt=src_gt, tgt_gt=tgt_gt)
+    src_pts = job.src.clean_frame(src.vertices) if job.src.to_clean is not None else None
+    tgt_pts = None
+    if job.tgt is not None and job.tgt.to_clean is not None:
+        tgt_pts = job.tgt.clean_frame(inp.shapes[job.tgt.key][0].vertices)
+    return Truth(src_gt=src_gt, tgt_gt=tgt_gt, src_points=src_pts, tgt_points=tgt_pts)
 
 
 def load_inputs(plan: Plan) -> Inputs:

@@ -234,8 +234,9 @@ def _errors(p2p: np.ndarray, truth: Truth, tgt: Shape, tgt_clean: Shape, geo):
     if truth.eval_src is not None:  # data sets: evaluated at the points with ground truth
         return evaluate_pair(p2p[truth.eval_src], None, None, tgt_clean.vertices, tgt_clean.faces, geo,
                              gt_clean_src_to_tgt=truth.eval_tgt)
+    # coordinates are compared with the clean mesh in its frame (an open-world file has a frame of its own)
     return evaluate_pair(p2p, truth.src_gt, truth.tgt_gt, tgt_clean.vertices, tgt_clean.faces, geo,
-                         tgt_points=tgt.vertices)
+                         tgt_points=tgt.vertices if truth.tgt_points is None else truth.tgt_points)
 
 
 def score_pair(name: str, fn: Callable, job: Job, src: Shape, tgt: Shape, tgt_clean: Shape, truth: Truth,
@@ -294,7 +295,8 @@ def score_pair(name: str, fn: Callable, job: Job, src: Shape, tgt: Shape, tgt_cl
                median_error_x100=float(100 * np.median(e)) if len(e) else float("nan"))
     curve = (np.searchsorted(np.sort(e), CURVE_THRESHOLDS, side="right"), int(len(e)), float(e.sum()))
     if kp_pair is not None:
-        kerr = keypoint_error(src.vertices, kp_pair[0], p2p, tgt.vertices, kp_pair[1])
+        kerr = keypoint_error(src.vertices if truth.src_points is None else truth.src_points, kp_pair[0], p2p,
+                              tgt.vertices if truth.tgt_points is None else truth.tgt_points, kp_pair[1])
         ok = np.isfinite(kerr)
         if ok.any():
             row["keypoint_error"] = float(kerr[ok].mean())
