@@ -65,7 +65,7 @@ sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_default_wide_noisy_cloud --no-progress
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/test_default_wide_noisy_cloud --no-progress
-for V in noisy_cloud partial outliers_noise; do
+for V in noisy_cloud partial outliers_noise clutter; do
   sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
     --variants $V --methods ifmatch,euclidean --out $OUT/test_default_shipped_$V --no-progress
   python data_scripts/compare_runs.py $OUT/test_canonical_shipped_corrupted/$V/results.csv \
@@ -88,7 +88,7 @@ python data_scripts/compare_runs.py $OUT/closed20_shipped/results.csv $OUT/close
   --labels shipped,wide --out $OUT/closed20_shipped_vs_wide.md
 # how right the orientation decisions were, per shape (the README's counts)
 for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud \
-    test_default_shipped_partial test_default_shipped_outliers_noise; do
+    test_default_shipped_partial test_default_shipped_outliers_noise test_default_shipped_clutter; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
 done
 for R in val_search_wide val_default_wide_noisy_cloud; do
