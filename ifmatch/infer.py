@@ -273,6 +273,28 @@ class Start(NamedTuple):
     index: int
 
 
+@dataclass
+class FrameFit:
+    """One fit of a prepared input in one orientation's frame (:meth:`Fitter._fit_in_frame`), best start kept.
+
+    latent, rotation : the kept start's fitted latent and rotation; score : its final Chamfer (normalised
+    units); file_score : the same in the input's file units (comparable across frames: each has its own
+    normalisation); history : per stage the energy of every step; start, n_starts : which start was kept of
+    how many; timings : seconds per step of the fit; inp, decision : the input and orientation it belongs to.
+    """
+
+    latent: torch.Tensor
+    rotation: np.ndarray
+    score: float
+    file_score: float
+    history: dict
+    start: int
+    n_starts: int
+    timings: dict
+    inp: FitInput
+    decision: object
+
+
 class Fitter:
     """Fits latents of unseen shapes with a trained model.
 
@@ -523,34 +545,30 @@ class Fitter:
         inp = self.prepare(shape, seed)
         decision = orient.decide(self, inp, np.random.default_rng([int(seed), ORIENT_STREAM]))
         best = self._fit_in_frame(inp, decision)
+        facing = None
         if decision.how == "search" and self.cfg.infer.orient_facing_check:
             # front/back is the search's main failure: fit the facing turned by 180 degrees in full as well and
             # keep the lower final Chamfer, compared in file units (each frame has its own normalisation)
             turned = orient.turned_decision(decision, np.asarray(shape.vertices, np.float64))
             other = self._fit_in_frame(self.prepare(shape, seed), turned)
-            timings = {k: best["timings"][k] + other["timings"][k] for k in best["timings"]}  # both fits' cost
-            scores = [best["file_score"], other["file_score"]]
+            timings = {k: best.timings[k] + other.timings[k] for k in best.timings}  # both fits' cost
+            scores = [best.file_score, other.file_score]
             keep_turned = scores[1] < scores[0]
-            best = dict(other if keep_turned else best, timings=timings,
-                        facing_check={"kept": "turned" if keep_turned else "search", "file_scores": scores})
-        inp, R, score = best["inp"], best["rotation"], best["score"]
-        tpl = self.template_in_input_frame(inp, best["latent"], R)  # only the kept fit's dense template
-        extra = self._orientation_and_quality(inp, best["decision"], R, tpl, score)
-        if "facing_check" in best:
-            extra["orientation"]["facing_check"] = best["facing_check"]
-        res = FitResult(latent=best["latent"], rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
-                        history=best["history"], timings=best["timings"], score=float(score), start=best["start"],
-                        n_starts=best["n_starts"], **extra)
+            best = replace(other if keep_turned else best, timings=timings)
+            facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores}
+        inp, R = best.inp, best.rotation
+        tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template
+        extra = self._orientation_and_quality(inp, best.decision, R, tpl, best.score)
+        if facing is not None:
+            extra["orientation"]["facing_check"] = facing
+        res = FitResult(latent=best.latent, rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
+                        history=best.history, timings=best.timings, score=best.score, start=best.start,
+                        n_starts=best.n_starts, **extra)
         self.cache.put(key, res)
         return res
 
-    def _fit_in_frame(self, inp: FitInput, decision) -> dict:
-        """Steps 1-4 of one prepared input in the frame of an orientation ``decision``: every start, best kept.
-
-        Returns a dict with the kept start's ``latent``, ``rotation``, ``score`` (normalised units),
-        ``file_score`` (the same Chamfer in the input's file units: comparable across frames), ``history``,
-        ``start``, ``n_starts``, ``timings``, and the ``inp`` and ``decision`` it belongs to.
-        """
+    def _fit_in_frame(self, inp: FitInput, decision) -> "FrameFit":
+        """Steps 1-4 of one prepared input in the frame of an orientation ``decision``: every start, best kept."""
         shape = inp.shape
         if decision.how != "canonical":  # the input normalised in the decided frame (its bbox is that frame's)
             inp.normalisation = decision.normalisation
@@ -573,10 +591,10 @@ class Fitter:
             if best is None or score < best[0]:
                 best = (score, z2, st.rotation, h1, h2, k)
         score, z2, R, h1, h2, k_best = best
-        return {"latent": z2, "rotation": R, "score": float(score),
-                "file_score": float(score) * float(inp.normalisation.scale) ** 2,
-                "history": {"stage1": h1, "stage2": h2}, "start": int(k_best), "n_starts": len(starts),
-                "timings": timings, "inp": inp, "decision": decision}
+        return FrameFit(latent=z2, rotation=R, score=float(score),
+                        file_score=float(score) * float(inp.normalisation.scale) ** 2,
+                        history={"stage1": h1, "stage2": h2}, start=int(k_best), n_starts=len(starts),
+                        timings=timings, inp=inp, decision=decision)
 
     def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
                                  score: float) -> dict:
