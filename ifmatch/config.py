@@ -286,6 +286,9 @@ class InferConfig:
     init: str = "retrieval"
     # number of retrieved latents refined independently (the best final fit wins); 1 with init="mean"
     n_restarts: int = 3
+    # successive halving of the starts: every start runs this many stage-1 steps, only the one with the lowest
+    # Chamfer (final_score) goes on with the rest of stage 1 and stage 2; 0 = every start is fitted in full
+    race_steps: int = 0
     # template surface points per training latent when ranking them for retrieval
     retrieval_points: int = 1000
     # grid search over yaw angles (about +Y) for inputs that are not aligned, and how many angles
@@ -344,7 +347,7 @@ class InferConfig:
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",
-                                        "dense_template_subdiv"), allow_zero=True)
+                                        "race_steps", "dense_template_subdiv"), allow_zero=True)
         if not 0.0 <= self.chamfer_trim < 1.0:
             raise InputError(f"infer.chamfer_trim must be in [0, 1), got {self.chamfer_trim!r}")
         _check_choice("infer", "init", self.init, ("mean", "retrieval"))

@@ -414,8 +414,10 @@ class Fitter:
         return [Start(cands[j].clone(), inp.rotations[r], c, -1 if I.init == "mean" else j)
                 for j, (c, r) in ranked]
 
-    def stage1(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray) -> tuple[torch.Tensor, list[float]]:
-        """Step 2, MAP (Eq. 9): Adam on the latent alone under ``losses.map_energy``.
+    def stage1(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray, steps: int | None = None
+               ) -> tuple[torch.Tensor, list[float]]:
+        """Step 2, MAP (Eq. 9): Adam on the latent alone under ``losses.map_energy``, ``steps`` steps (default
+        ``infer.stage1_steps``; a fresh Adam state each call).
 
         A mesh input (with ``infer.use_sdr``) gives its surface and volume samples (``input_samples``) and
         L_SDR; a point cloud gives SDF 0 on its points and uniform points for the eikonal / off-surface terms.
@@ -424,7 +426,8 @@ class Fitter:
         """
         I, L = self.cfg.infer, self.cfg.loss
         w = losses.loss_weights(L)
-        if I.stage1_steps <= 0 or not self.cfg.model.use_sdfnet:
+        steps = I.stage1_steps if steps is None else int(steps)
+        if steps <= 0 or not self.cfg.model.use_sdfnet:
             return z, []
         vr = inp.rotated(rotation)
         samples = None
@@ -445,8 +448,8 @@ class Fitter:
         else:
             pts = torch.as_tensor(np.asarray(vr, np.float32))
         stop = EarlyStop(z, I.patience, I.min_delta)
-        for it in range(I.stage1_steps):
-            if self._cut(inp, f"stage 1 at step {it} of {I.stage1_steps}"):
+        for it in range(steps):
+            if self._cut(inp, f"stage 1 at step {it} of {steps}"):
                 break
             if samples is not None:
                 b = losses.sdf_batch(rng, sp, n, surface_normals=sn, volume_points=vp, volume_sdf=vs, n_volume=n)
@@ -523,7 +526,10 @@ class Fitter:
         h.update(_hash_arrays(shape.vertices, shape.faces).encode())
         h.update(f"seed={int(seed)}".encode())
         h.update(self.checkpoint_id.encode())
-        h.update(json.dumps(to_dict(self.cfg)["infer"], sort_keys=True).encode())
+        infer = to_dict(self.cfg)["infer"]
+        if not infer.get("race_steps"):  # off: the keys of fits made before the option stay as they were
+            infer.pop("race_steps", None)
+        h.update(json.dumps(infer, sort_keys=True).encode())
         if self.cfg.model.test_time_dropout:  # only then, so that keys of fits without it stay as they were
             h.update(b"test_time_dropout")
         h.update(_hash_arrays(self.dense.numpy()).encode())
@@ -578,11 +584,19 @@ class Fitter:
         timings = {"orient": decision.seconds, "init": time.perf_counter() - inp.t0 - decision.seconds,
                    "stage1": 0.0, "stage2": 0.0}
         best = None
+        raced = self._race(inp, starts, timings)
         for k, st in enumerate(starts):
-            if k > 0 and self._cut(inp, f"the restarts ({len(starts) - k} of {len(starts)} starts not tried)"):
+            if raced is not None and k != raced[0]:
+                continue
+            left = f"the restarts ({len(starts) - k} of {len(starts)} starts not tried)"
+            if k > 0 and raced is None and self._cut(inp, left):
                 break
             t1 = time.perf_counter()
-            z1, h1 = self.stage1(inp, st.latent, st.rotation)
+            if raced is None:
+                z1, h1 = self.stage1(inp, st.latent, st.rotation)
+            else:  # the race's winner goes on from its latent with the rest of stage 1
+                z1, h1 = self.stage1(inp, raced[1], st.rotation, steps=self.cfg.infer.stage1_steps - len(raced[2]))
+                h1 = raced[2] + h1
             timings["stage1"] += time.perf_counter() - t1
             t2 = time.perf_counter()
             z2, h2 = self.stage2(inp, z1, st.rotation)
@@ -595,6 +609,23 @@ class Fitter:
                         file_score=float(score) * float(inp.normalisation.scale) ** 2,
                         history={"stage1": h1, "stage2": h2}, start=int(k_best), n_starts=len(starts),
                         timings=timings, inp=inp, decision=decision)
+
+    def _race(self, inp: FitInput, starts: list[Start], timings: dict) -> tuple[int, torch.Tensor, list] | None:
+        """Successive halving of the starts (``infer.race_steps`` > 0 and more than one start): each runs
+        ``race_steps`` stage-1 steps and is scored by :meth:`final_score`; returns the winner's index, latent
+        and stage-1 history (None: no race, every start is fitted in full). Its time counts as stage 1."""
+        K = min(self.cfg.infer.race_steps, self.cfg.infer.stage1_steps)
+        if K <= 0 or len(starts) < 2 or not self.cfg.model.use_sdfnet:
+            return None
+        t1 = time.perf_counter()
+        best = None
+        for k, st in enumerate(starts):
+            z, h = self.stage1(inp, st.latent, st.rotation, steps=K)
+            score = self.final_score(inp, z, st.rotation)
+            if best is None or score < best[0]:
+                best = (score, k, z, h)
+        timings["stage1"] += time.perf_counter() - t1
+        return best[1], best[2], best[3]
 
     def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
                                  score: float) -> dict:

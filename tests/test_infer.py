@@ -203,6 +203,43 @@ def test_fit_cache_hit_and_corruption(loaded, test_meshes, mesh_fit, tmp_path):
     assert "cached" not in f_new().fit(test_meshes[0]).timings
 
 
+def test_race_fits_only_the_start_with_the_lowest_chamfer_after_its_stage1_steps(loaded, test_meshes, monkeypatch):
+    f = make_fitter(loaded, "infer.n_restarts=3", "infer.race_steps=4", "infer.patience=0", "infer.stage1_steps=10",
+                    "infer.stage2_steps=6")
+    calls = {"stage1": [], "stage2": 0}
+    stage1, stage2, final = Fitter.stage1, Fitter.stage2, Fitter.final_score
+    scores = []
+
+    def spy1(self, inp, z, rotation, steps=None):
+        calls["stage1"].append(steps)
+        return stage1(self, inp, z, rotation, steps)
+
+    def spy2(self, *a, **k):
+        calls["stage2"] += 1
+        return stage2(self, *a, **k)
+
+    def spy_score(self, *a, **k):
+        scores.append(final(self, *a, **k))
+        return scores[-1]
+
+    monkeypatch.setattr(Fitter, "stage1", spy1)
+    monkeypatch.setattr(Fitter, "stage2", spy2)
+    monkeypatch.setattr(Fitter, "final_score", spy_score)
+    res = f.fit(test_meshes[0], use_cache=False)
+    # three short stage-1 fits, then the winner's remaining 6 steps and one stage 2
+    assert calls == {"stage1": [4, 4, 4, 6], "stage2": 1}
+    assert res.n_starts == 3 and res.start == int(np.argmin(scores[:3]))
+    assert len(res.history["stage1"]) == 10 and len(res.history["stage2"]) == 6
+    # off (0) or one start: every start in full, as before
+    calls.update(stage1=[], stage2=0)
+    make_fitter(loaded, "infer.n_restarts=2", "infer.stage1_steps=3", "infer.stage2_steps=2").fit(test_meshes[0])
+    assert calls["stage1"] == [None, None] and calls["stage2"] == 2
+    with pytest.raises(InputError, match="race_steps"):
+        make_fitter(loaded, "infer.race_steps=-1")
+    shape = test_meshes[0]
+    assert make_fitter(loaded, "infer.race_steps=4").cache_key(shape) != make_fitter(loaded).cache_key(shape)
+
+
 def test_fit_cache_keys(loaded, test_meshes, tmp_path):
     small = ("infer.stage1_steps=3", "infer.stage2_steps=3")
     f = make_fitter(loaded, *small, cache_dir=tmp_path)
