@@ -396,7 +396,7 @@ def _notes(plan: Plan, notes: Sequence[str], store: RowStore, run: _Run, interru
         out += [f"part-to-whole variants (partial source -> full clean target): "
                 f"{', '.join(plan.meta['part_to_whole']) or 'none'}.",
                 "predictions onto clutter/outlier target points are charged through their nearest clean target "
-                "vertex."]
+                "vertex (in the clean mesh's frame: a file's stored transform, if any, is undone first)."]
     else:
         out += plan.meta.get("notes", [])
     if store.n_reused:
