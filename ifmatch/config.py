@@ -275,6 +275,9 @@ class InferConfig:
     n_points: int = 8000
     # at most this many input points enter the Chamfer term (a random subset of larger inputs)
     max_target_points: int = 20000
+    # of those, at most this many enter stage 2's optimisation (a fixed random subset per start; 0 = all of
+    # them); the final score that compares starts and facings still uses all max_target_points
+    stage2_target_points: int = 0
     # fraction of the largest input -> template Chamfer distances dropped (robust to clutter); 0 = Eq. 10
     chamfer_trim: float = 0.0
     # weight of the latent prior mean(alpha^2) added to both stages' objectives. 0 = none (Eq. 10 has no prior
@@ -347,7 +350,8 @@ class InferConfig:
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",
-                                        "race_steps", "dense_template_subdiv"), allow_zero=True)
+                                        "race_steps", "stage2_target_points", "dense_template_subdiv"),
+                        allow_zero=True)
         if not 0.0 <= self.chamfer_trim < 1.0:
             raise InputError(f"infer.chamfer_trim must be in [0, 1), got {self.chamfer_trim!r}")
         _check_choice("infer", "init", self.init, ("mean", "retrieval"))

@@ -342,12 +342,15 @@ class Fitter:
     def _deform(self, z: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         return self.model.deform(z[None], pts[None])[0]
 
-    def _target(self, inp: FitInput, rotation: np.ndarray) -> losses.ChamferTarget:
-        """The input points of a start (at most ``max_target_points``, drawn from ``inp.rng``) for Eq. 10."""
+    def _target(self, inp: FitInput, rotation: np.ndarray, at_most: int = 0) -> losses.ChamferTarget:
+        """The input points of a start (at most ``max_target_points``, drawn from ``inp.rng``) for Eq. 10;
+        ``at_most`` > 0 draws a smaller subset of those (stage 2's ``stage2_target_points``)."""
         I = self.cfg.infer
         sub = inp.rotated(rotation)
         if len(sub) > I.max_target_points:
             sub = sub[inp.rng.choice(len(sub), I.max_target_points, replace=False)]
+        if 0 < at_most < len(sub):
+            sub = sub[inp.rng.choice(len(sub), at_most, replace=False)]
         return losses.ChamferTarget(sub, trim=I.chamfer_trim)
 
     def _cut(self, inp: FitInput, what: str) -> bool:
@@ -488,7 +491,7 @@ class Fitter:
             return z, []
         z = z.clone().requires_grad_(True)
         opt = LatentAdam(z, I.stage2_lr)
-        target = self._target(inp, rotation)
+        target = self._target(inp, rotation, I.stage2_target_points)
         tpl = self._chamfer_points(inp.rng)
         hist: list[float] = []
         stop = EarlyStop(z, I.patience, I.min_delta)
@@ -527,8 +530,9 @@ class Fitter:
         h.update(f"seed={int(seed)}".encode())
         h.update(self.checkpoint_id.encode())
         infer = to_dict(self.cfg)["infer"]
-        if not infer.get("race_steps"):  # off: the keys of fits made before the option stay as they were
-            infer.pop("race_steps", None)
+        for k in ("race_steps", "stage2_target_points"):  # off: the keys of fits made before them stay as they were
+            if not infer.get(k):
+                infer.pop(k, None)
         h.update(json.dumps(infer, sort_keys=True).encode())
         if self.cfg.model.test_time_dropout:  # only then, so that keys of fits without it stay as they were
             h.update(b"test_time_dropout")

@@ -240,6 +240,29 @@ def test_race_fits_only_the_start_with_the_lowest_chamfer_after_its_stage1_steps
     assert make_fitter(loaded, "infer.race_steps=4").cache_key(shape) != make_fitter(loaded).cache_key(shape)
 
 
+def test_stage2_target_points_subsets_only_stage2s_chamfer(loaded, test_meshes, monkeypatch):
+    import ifmatch.infer as infer_mod
+
+    sizes = []
+    real = infer_mod.losses.ChamferTarget
+
+    class Spy(real):
+        def __init__(self, points, trim=0.0):
+            sizes.append(len(points))
+            super().__init__(points, trim)
+
+    monkeypatch.setattr(infer_mod.losses, "ChamferTarget", Spy)
+    shape = test_meshes[0]
+    f = make_fitter(loaded, "infer.n_restarts=1", "infer.stage1_steps=2", "infer.stage2_steps=3",
+                    "infer.stage2_target_points=50")
+    f.fit(shape, use_cache=False)
+    full = min(shape.n_vertices, f.cfg.infer.max_target_points)
+    # retrieval's own subset, then stage 2 on 50 points, then the final score on all of them
+    assert sizes[-2:] == [50, full] and full > 50
+    with pytest.raises(InputError, match="stage2_target_points"):
+        make_fitter(loaded, "infer.stage2_target_points=-5")
+
+
 def test_fit_cache_keys(loaded, test_meshes, tmp_path):
     small = ("infer.stage1_steps=3", "infer.stage2_steps=3")
     f = make_fitter(loaded, *small, cache_dir=tmp_path)

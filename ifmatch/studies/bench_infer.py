@@ -30,8 +30,9 @@ __all__ = ["INFER_TARGET_S", "GEODESIC_TARGET_S", "add_infer_arguments", "bench_
 
 INFER_TARGET_S = 20.0  # seconds per 13k-vertex shape on 2 cores
 GEODESIC_TARGET_S = 2.0  # seconds per evaluated pair once the target's distances exist
-INFER_SETTINGS = ("init", "stage1_steps", "stage2_steps", "patience", "n_points", "max_target_points",
-                  "retrieval_points", "rotation_search", "dense_template_subdiv")
+INFER_SETTINGS = ("init", "n_restarts", "race_steps", "stage1_steps", "stage2_steps", "patience", "n_points",
+                  "max_target_points", "stage2_target_points", "retrieval_points", "rotation_search",
+                  "dense_template_subdiv")
 
 
 def add_infer_arguments(p: argparse.ArgumentParser) -> None:
