@@ -19,7 +19,8 @@ from ..errors import InputError
 from ..eval.benchmark import load_benchmark
 from ..train import load_training_set, train
 
-__all__ = ["CANONICAL", "SURFACE_ONLY_OVERRIDES", "DONE_FILE", "read_split", "check_benchmark", "train_or_reuse", "TrainingSets"]
+__all__ = ["CANONICAL", "SURFACE_ONLY_OVERRIDES", "DONE_FILE", "read_split", "check_benchmark", "train_or_reuse",
+           "TrainingSets"]
 
 #: The studies score the package's own benchmarks, whose files are in the canonical frame (Y up, facing +Z):
 #: their fits skip the orientation search that ``ifmatch match`` / ``evaluate`` run by default, so the studies'
