@@ -790,3 +790,22 @@ def test_fit_shards_fit_each_shape_once_and_the_scoring_run_refits_nothing(bench
         args = _parser().parse_args(argv[:-len(FAST_FIT)] + ["--fit-shard", "1/1"])
         args.methods = "euclidean"
         args.func(args)
+
+
+def test_a_fit_shard_reads_only_its_shapes_and_skips_a_bad_file(bench, tmp_path, capsys):
+    import shutil
+
+    root = tmp_path / "bench"
+    shutil.copytree(bench["root"], root)
+    index = json.loads((root / "variants.json").read_text())
+    bad = next(e for e in index["entries"] if e["variant"] == "remeshed")
+    (root / bad["file"]).write_text("not a mesh")
+    out = tmp_path / "out"
+    # no clean meshes at all: a fit shard does not need them (the scoring run does)
+    argv = ["evaluate", "--benchmark", str(root), "--clean", str(tmp_path / "missing"), "--out", str(out),
+            "--methods", "ifmatch", "--variants", "remeshed", "--no-progress", "--fit-shard", "1/1", *FAST_FIT]
+    args = _parser().parse_args(argv)
+    assert args.func(args) == 0
+    printed = capsys.readouterr().out
+    assert f"not fitted: remeshed/{bad['shape']}" in printed and "fitted 2 of 3 shapes" in printed
+    assert len(list((out / "fits").rglob("*.npz"))) == 2

@@ -84,9 +84,11 @@ from .plan import (
     check_out_dir,
     load_benchmark,
     load_inputs,
+    load_item,
     make_pairs,
     plan_benchmark,
     read_pairs_file,
+    why,
 )
 from .baselines import euclidean_nn, zoomout
 from .score import (
@@ -615,12 +617,18 @@ def fit_shard(plan: Plan, methods: dict[str, Callable], k: int, n: int, *, progr
     learned = {name: m for name, m in methods.items() if hasattr(m, "fit")}
     if not learned:
         raise InputError("--fit-shard: no learned method among --methods (nothing to fit)")
-    inp = load_inputs(plan)
-    keys = sorted(inp.shapes)[k - 1::n]
+    items = {it.key: it for j in plan.jobs for it in (j.src, j.tgt) if it is not None}
+    keys = sorted(items)[k - 1::n]
+    shapes = {}
+    for key in keys:  # only this share's files (no clean meshes, no ground truth: the scoring run reads those)
+        try:
+            shapes[key] = load_item(items[key], plan.kind)[0]
+        except Exception as exc:  # noqa: BLE001 - the scoring run records it as a skipped row
+            print(f"not fitted: {key}: {why(exc)}")
     for name, m in learned.items():
-        for key in tqdm(keys, desc=f"fit {name} {k}/{n}", unit="shape", disable=not progress):
-            m.fit(inp.shapes[key][0])
-    print(f"fitted {len(keys)} of {len(inp.shapes)} shapes (share {k}/{n}) with {', '.join(learned)}; "
+        for key in tqdm(list(shapes), desc=f"fit {name} {k}/{n}", unit="shape", disable=not progress):
+            m.fit(shapes[key])
+    print(f"fitted {len(shapes)} of {len(items)} shapes (share {k}/{n}) with {', '.join(learned)}; "
           f"rerun without --fit-shard to score the pairs")
     return 0
 

@@ -38,6 +38,8 @@ __all__ = [
     "plan_benchmark",
     "check_out_dir",
     "load_inputs",
+    "load_item",
+    "why",
 ]
 
 #: Variants evaluated part-to-whole: partial source, full clean target mesh.
@@ -521,12 +523,14 @@ class Inputs:
     bad: dict[str, str]
 
 
-def _why(exc: BaseException) -> str:
+def why(exc: BaseException) -> str:
+    """The one-line reason an input could not be used (an InputError's message, else the exception's type too)."""
     msg = (str(exc).strip().splitlines() or [""])[0]
     return msg if isinstance(exc, InputError) else f"{type(exc).__name__}: {msg}"
 
 
-def _load_item(it: Item, plan_kind: str) -> tuple[Shape, np.ndarray | None]:
+def load_item(it: Item, plan_kind: str) -> tuple[Shape, np.ndarray | None]:
+    """One item's shape (named by its key) and ground truth (None without), checked against the index."""
     s = load_shape(it.file, allow_cloud=it.kind != "mesh" or plan_kind == "benchmark")
     if it.kind is not None and (it.kind == "mesh") != s.is_mesh:
         raise InputError(f"{it.file}: index says {it.kind} but the file holds a {'mesh' if s.is_mesh else 'cloud'}")
@@ -598,11 +602,11 @@ def load_inputs(plan: Plan) -> Inputs:
     items = {it.key: it for j in plan.jobs for it in (j.src, j.tgt) if it is not None}
     for key, it in items.items():
         try:
-            inp.shapes[key] = _load_item(it, plan.kind)
+            inp.shapes[key] = load_item(it, plan.kind)
             if plan.keypoints != "none" and it.keypoints is not None and it.keypoints.is_file():
                 inp.keypoints[key] = _load_keypoints(it.keypoints)
         except Exception as exc:  # noqa: BLE001 - one bad file must not end the run
-            inp.bad[key] = _why(exc)
+            inp.bad[key] = why(exc)
     for name in dict.fromkeys(j.target for j in plan.jobs):
         p = plan.clean_paths.get(name)
         if plan.kind == "dataset" and f"{plan.variants[0]}/{name}" in inp.shapes:
@@ -616,12 +620,12 @@ def load_inputs(plan: Plan) -> Inputs:
                 raise InputError(p or f"clean mesh of {name!r} not found")
             inp.clean[name] = load_shape(p, allow_cloud=False)
         except Exception as exc:  # noqa: BLE001
-            inp.bad[f"clean:{name}"] = _why(exc)
+            inp.bad[f"clean:{name}"] = why(exc)
     for job in plan.jobs:
         try:
             inp.truths.append(_job_truth(job, inp))
         except Exception as exc:  # noqa: BLE001
-            inp.truths.append(_why(exc))
+            inp.truths.append(why(exc))
     if plan.jobs and all(isinstance(t, str) for t in inp.truths):
         raise InputError(f"no pair can be evaluated: {inp.truths[0]}")
     return inp
