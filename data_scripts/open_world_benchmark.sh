@@ -86,6 +86,9 @@ for M in shipped wide; do
 done
 python data_scripts/compare_runs.py $OUT/closed20_shipped/results.csv $OUT/closed20_wide/results.csv \
   --labels shipped,wide --out $OUT/closed20_shipped_vs_wide.md
+# the other variants of the same 20 bodies (shipped model)
+ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants noisy_cloud,missing_parts,outliers_noise,clutter \
+  --methods ifmatch,euclidean --canonical --out $OUT/closed20_shipped_variants --no-progress
 # how right the orientation decisions were, per shape (the README's counts)
 for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud \
     test_default_shipped_partial test_default_shipped_outliers_noise test_default_shipped_clutter; do
