@@ -334,6 +334,9 @@ class InferConfig:
     # (open-world validation bodies: 1 of 2 back-to-front decisions turned around, none broken); costs a
     # second full fit. Only a searched frame is checked (not --up/--yaw/--canonical)
     orient_facing_check: bool = True
+    # how the facing check chooses (ifmatch.orient.FACING_RULES): "chamfer", the lower final Chamfer in file
+    # units, or "unexplained", the lower share of input points farther than outlier_threshold from the fit
+    orient_facing_rule: str = "chamfer"
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
     # bodies: docs/results/orientation/table.md)
@@ -347,6 +350,7 @@ class InferConfig:
                                         "quality_max_unexplained", "quality_max_chamfer"))
         _check_positive("infer", self, ("orient_steps", "orient_first_steps", "orient_keep"), allow_zero=True)
         _check_choice("infer", "orient", self.orient, ("search", "canonical"))
+        _check_choice("infer", "orient_facing_rule", self.orient_facing_rule, ("chamfer", "unexplained"))
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",

@@ -113,6 +113,11 @@ def inference_config(cfg, overrides: Sequence[str] = ()):
 
 
 # ----------------------------------------------------------------------------------------------------------
+#: Inference settings added after fits were first cached, and the value at which each behaves as before it
+#: existed: left out of a fit's cache key at that value (so that those fits are found again).
+KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer"}
+
+
 class EarlyStop:
     """Keeps the best latent of a stage and says when to stop: after ``patience`` steps without a relative
     improvement of ``min_delta`` (``patience`` 0 = never stop early). Both stages' losses are non-negative."""
@@ -530,8 +535,8 @@ class Fitter:
         h.update(f"seed={int(seed)}".encode())
         h.update(self.checkpoint_id.encode())
         infer = to_dict(self.cfg)["infer"]
-        for k in ("race_steps", "stage2_target_points"):  # off: the keys of fits made before them stay as they were
-            if not infer.get(k):
+        for k, v in KEY_NEUTRAL_SETTINGS.items():  # at these values the keys of older fits stay as they were
+            if infer.get(k) == v:
                 infer.pop(k, None)
         h.update(json.dumps(infer, sort_keys=True).encode())
         if self.cfg.model.test_time_dropout:  # only then, so that keys of fits without it stay as they were
@@ -555,19 +560,24 @@ class Fitter:
         inp = self.prepare(shape, seed)
         decision = orient.decide(self, inp, np.random.default_rng([int(seed), ORIENT_STREAM]))
         best = self._fit_in_frame(inp, decision)
-        facing = None
+        facing, tpl = None, None
         if decision.how == "search" and self.cfg.infer.orient_facing_check:
             # front/back is the search's main failure: fit the facing turned by 180 degrees in full as well and
-            # keep the lower final Chamfer, compared in file units (each frame has its own normalisation)
+            # keep the better fit by infer.orient_facing_rule (each frame has its own normalisation, so the
+            # Chamfer is compared in file units and the unexplained share relative to the shape's size)
             turned = orient.turned_decision(decision, np.asarray(shape.vertices, np.float64))
             other = self._fit_in_frame(self.prepare(shape, seed), turned)
             timings = {k: best.timings[k] + other.timings[k] for k in best.timings}  # both fits' cost
+            tpls = [self.template_in_input_frame(f.inp, f.latent, f.rotation) for f in (best, other)]
             scores = [best.file_score, other.file_score]
-            keep_turned = scores[1] < scores[0]
-            best = replace(other if keep_turned else best, timings=timings)
-            facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores}
+            unexplained = [self._unexplained(f.inp, t) for f, t in zip((best, other), tpls)]
+            keep_turned = orient.facing_keeps_turned(scores, unexplained, self.cfg.infer.orient_facing_rule)
+            best, tpl = replace(other if keep_turned else best, timings=timings), tpls[int(keep_turned)]
+            facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores,
+                      "unexplained": unexplained, "rule": self.cfg.infer.orient_facing_rule}
         inp, R = best.inp, best.rotation
-        tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template
+        if tpl is None:
+            tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template
         extra = self._orientation_and_quality(inp, best.decision, R, tpl, best.score)
         if facing is not None:
             extra["orientation"]["facing_check"] = facing
@@ -630,6 +640,13 @@ class Fitter:
                 best = (score, k, z, h)
         timings["stage1"] += time.perf_counter() - t1
         return best[1], best[2], best[3]
+
+    def _unexplained(self, inp: FitInput, tpl: np.ndarray) -> float:
+        """Share of the input's points farther than ``infer.outlier_threshold`` (relative to the normalisation
+        scale) from a fitted dense template ``tpl`` in the input's frame (:func:`ifmatch.orient.fit_quality`)."""
+        s = inp.normalisation.scale
+        v = np.asarray(inp.shape.vertices, np.float64)
+        return orient.fit_quality(v / s, tpl / s, 0.0, float("nan"), self.cfg.infer.outlier_threshold)["unexplained"]
 
     def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
                                  score: float) -> dict:

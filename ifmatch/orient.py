@@ -472,6 +472,23 @@ def turned_decision(decision: Decision, vertices: np.ndarray) -> Decision:
                     margin=decision.margin, seconds=0.0)
 
 
+#: How the facing check chooses between the decided facing and its 180-degree partner (``infer.orient_facing_rule``).
+FACING_RULES = ("chamfer", "unexplained")
+
+
+def facing_keeps_turned(file_scores: list[float], unexplained: list[float], rule: str = "chamfer") -> bool:
+    """Whether the facing check keeps the turned fit (index 1) over the decided one (index 0).
+
+    ``"chamfer"``: the lower final Chamfer in file units. ``"unexplained"``: the lower share of input points the
+    fitted template leaves unexplained (farther than ``infer.outlier_threshold``), ties broken by the Chamfer.
+    """
+    if rule not in FACING_RULES:
+        raise InputError(f"infer.orient_facing_rule must be one of {list(FACING_RULES)}, got {rule!r}")
+    if rule == "unexplained":
+        return (unexplained[1], file_scores[1]) < (unexplained[0], file_scores[0])
+    return file_scores[1] < file_scores[0]
+
+
 def given_rotation(points: np.ndarray, up: str | None, yaw: float | None) -> np.ndarray:
     """The rotation of a user's ``--up`` / ``--yaw`` (defaults: +Y up, yaw 0)."""
     U = up_to_y(axis_vector(up)) if up else np.eye(3)

@@ -298,6 +298,32 @@ def test_facing_check_keeps_the_lower_chamfer_in_file_units(loaded, body, monkey
     assert "facing_check" not in given.orientation
 
 
+def test_facing_rules():
+    assert orient.facing_keeps_turned([2.0, 1.0], [0.1, 0.3]) is True  # chamfer: the lower Chamfer
+    assert orient.facing_keeps_turned([2.0, 1.0], [0.1, 0.3], "unexplained") is False
+    assert orient.facing_keeps_turned([1.0, 2.0], [0.3, 0.1], "unexplained") is True
+    assert orient.facing_keeps_turned([2.0, 1.0], [0.2, 0.2], "unexplained") is True  # tie: the Chamfer
+    with pytest.raises(InputError, match="orient_facing_rule"):
+        orient.facing_keeps_turned([1.0, 2.0], [0.1, 0.2], "votes")
+
+
+def test_facing_check_unexplained_rule_keeps_the_fit_that_explains_more_of_the_input(loaded, body, monkeypatch):
+    model, cfg, tpl = loaded
+    R = orient.yaw_rotation(180.0)
+    _decide_as(monkeypatch, R)
+    fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
+    on = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_rule=unexplained"]), tpl).fit(
+        body, use_cache=False)
+    fc = on.orientation["facing_check"]
+    u, c = fc["unexplained"], fc["file_scores"]
+    assert fc["rule"] == "unexplained" and all(0.0 <= x <= 1.0 for x in u)
+    assert fc["kept"] == ("turned" if (u[1], c[1]) < (u[0], c[0]) else "search")
+    # the recorded share is the kept fit's quality figure
+    assert math.isclose(on.quality["unexplained"], u[fc["kept"] == "turned"], rel_tol=1e-12)
+    with pytest.raises(InputError, match="orient_facing_rule"):
+        apply_overrides(cfg, ["infer.orient_facing_rule=votes"])
+
+
 def test_the_shipped_model_turns_a_back_to_front_decision_around(body, monkeypatch):
     # a body whose search ended facing backwards (the decision turned by 180 degrees from the truth): the
     # second full fit at the turned facing fits better, and the check keeps it
