@@ -39,7 +39,12 @@ def shape_decisions(results_csv: Path, method: str = "ifmatch") -> dict[str, dic
                     continue
                 R = np.array([float(x) for x in rot.split()], np.float64).reshape(3, 3)
                 kept = row.get(f"quality_{side}_facing_kept") or None
-                out[f"{row['variant']}/{name}"] = {"rotation": R, "kept": kept}
+                figs = {}
+                for fig in ("chamfer", "unexplained"):
+                    pair = [row.get(f"quality_{side}_facing_{fig}_{f}") for f in ("search", "turned")]
+                    if all(x not in (None, "") for x in pair):
+                        figs[fig] = [float(x) for x in pair]
+                out[f"{row['variant']}/{name}"] = {"rotation": R, "kept": kept, "figures": figs}
     return out
 
 
@@ -54,8 +59,27 @@ def errors(decisions: dict[str, dict], transforms: dict) -> list[dict]:
         kept = decisions[key]["kept"]
         R_search = yaw_rotation(180.0) @ R if kept == "turned" else R
         rows.append({"shape": key, "kept": kept, "error_deg": rotation_angle_deg(R @ truth),
-                     "search_error_deg": rotation_angle_deg(R_search @ truth)})
+                     "search_error_deg": rotation_angle_deg(R_search @ truth),
+                     "turned_error_deg": rotation_angle_deg(yaw_rotation(180.0) @ R_search @ truth),
+                     "figures": decisions[key].get("figures", {})})
     return rows
+
+
+def rule_summary(rows: list[dict]) -> dict | None:
+    """What each facing rule (:data:`ifmatch.orient.FACING_RULES`) would have kept, replayed from the recorded
+    figures of both facings: shapes back to front (over 90 degrees) and within 30 degrees; None without them."""
+    from ifmatch.orient import FACING_RULES, facing_keeps_turned
+
+    have = [r for r in rows if {"chamfer", "unexplained"} <= set(r["figures"])]
+    if not have:
+        return None
+    out = {"shapes": len(have)}
+    for rule in FACING_RULES:
+        err = np.array([r["turned_error_deg"] if facing_keeps_turned(r["figures"]["chamfer"],
+                                                                     r["figures"]["unexplained"], rule)
+                        else r["search_error_deg"] for r in have])
+        out[rule] = {"over_90": int((err > 90).sum()), "within_30": int((err < 30).sum())}
+    return out
 
 
 def summary(rows: list[dict]) -> dict:
@@ -94,6 +118,11 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     for r in rows:
         print(f"| {r['shape']} | {r['kept'] or '-'} | {r['search_error_deg']:.0f} | {r['error_deg']:.0f} |")
+    rs = rule_summary(rows)
+    if rs is not None:
+        print("\nfacing rules replayed from both facings' figures: " + "; ".join(
+            f"{k}: {v['over_90']} of {rs['shapes']} back to front, {v['within_30']} within 30 deg"
+            for k, v in rs.items() if k != "shapes"))
     s = summary(rows)
     print(f"\n{s['shapes']} shapes: within 30 deg {s['within_30_search']} -> {s['within_30_kept']} (search -> kept), "
           f"over 90 deg {s['over_90_search']} -> {s['over_90_kept']}; the facing check turned {s['turned']}: "

@@ -129,8 +129,13 @@ def row_quality(fit) -> dict:
     """A fit's quality figure and chosen frame as flat fields (the benchmark rows' ``quality_*`` columns)."""
     o = fit.orientation or {}
     extra = {k: o[k] for k in ("how", "up_axis", "tilt_deg", "yaw_deg", "unit") if k in o}
-    if o.get("facing_check"):
-        extra["facing_kept"] = o["facing_check"]["kept"]
+    fc = o.get("facing_check")
+    if fc:
+        extra["facing_kept"] = fc["kept"]
+        for i, side in enumerate(("search", "turned")):  # both facings' figures: any rule can be replayed
+            for name, key in (("chamfer", "file_scores"), ("unexplained", "unexplained")):
+                if key in fc:
+                    extra[f"facing_{name}_{side}"] = fc[key][i]
     return {**fit.quality, **extra, "rotation": " ".join(f"{x:.6f}" for x in np.asarray(fit.rotation).ravel())}
 
 

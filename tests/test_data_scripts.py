@@ -213,3 +213,41 @@ def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
     s = json.loads(p.stdout.strip().splitlines()[-1])
     assert s == {"shapes": 3, "within_30_search": 2, "within_30_kept": 2, "over_90_search": 1, "over_90_kept": 1,
                  "turned": 2, "turned_right": 1, "turned_wrong": 1}
+    assert "facing rules replayed" not in p.stdout  # no figures of both facings in these rows
+
+
+def test_orientation_decisions_replays_each_facing_rule(tmp_path):
+    import csv as csv_
+
+    import numpy as np
+
+    from ifmatch.orient import yaw_rotation
+
+    truth = {f"remeshed/s{i}": yaw_rotation(37.0 * i) for i in range(3)}
+    # (kept rotation, kept, chamfer [search, turned], unexplained [search, turned]); the search was right for
+    # s0 and s2 and back to front for s1
+    kept = {"remeshed/s0": (truth["remeshed/s0"].T, "search", [1.0, 2.0], [0.3, 0.1]),
+            "remeshed/s1": (truth["remeshed/s1"].T, "turned", [2.0, 1.0], [0.1, 0.3]),
+            "remeshed/s2": (yaw_rotation(180.0) @ truth["remeshed/s2"].T, "turned", [2.0, 1.0], [0.1, 0.2])}
+    (tmp_path / "transforms.json").write_text(json.dumps({k: {"rotation": v.tolist()} for k, v in truth.items()}))
+    figs = [f"facing_{g}_{f}" for g in ("chamfer", "unexplained") for f in ("search", "turned")]
+    fields = ["variant", "method", "status", "source", "target"] + [
+        f"quality_{s}_{f}" for s in ("source", "target") for f in ["rotation", "facing_kept"] + figs]
+    with open(tmp_path / "results.csv", "w", newline="") as f:
+        w = csv_.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for a, b in (("s0", "s1"), ("s1", "s2")):
+            row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
+            for side, n in (("source", a), ("target", b)):
+                R, k, c, u = kept[f"remeshed/{n}"]
+                row[f"quality_{side}_rotation"] = " ".join(f"{x:.9f}" for x in np.ravel(R))
+                row[f"quality_{side}_facing_kept"] = k
+                for g, vals in (("chamfer", c), ("unexplained", u)):
+                    row[f"quality_{side}_facing_{g}_search"], row[f"quality_{side}_facing_{g}_turned"] = vals
+            w.writerow(row)
+    p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
+             str(tmp_path / "transforms.json"))
+    assert p.returncode == 0, p.stderr
+    # chamfer keeps: s0 search (right), s1 turned (right), s2 turned (wrong); unexplained: s0 turned (wrong),
+    # s1 search (wrong), s2 search (right)
+    assert "chamfer: 1 of 3 back to front" in p.stdout and "unexplained: 2 of 3 back to front" in p.stdout
