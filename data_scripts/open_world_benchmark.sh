@@ -75,6 +75,15 @@ sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV -
   --checkpoint $WIDE --set infer.orient_facing_check=false --out $OUT/test_search_wide_nocheck
 python data_scripts/compare_runs.py $OUT/test_search_wide_nocheck/results.csv $OUT/test_search_wide/results.csv \
   --labels search,search+facing --out $OUT/test_search_wide_nocheck_vs_facing.md
+# the facing check's rule, chosen on the validation bodies (the default pipeline, shipped model: both facings'
+# figures are in the rows, so orientation_decisions.py replays each rule), then the chosen one on test
+sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch,euclidean --out $OUT/val_default_shipped --no-progress
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+  --set infer.orient_facing_rule=unexplained --out $OUT/test_default_shipped_rule_unexplained
+python data_scripts/compare_runs.py $OUT/test_default_shipped/results.csv \
+  $OUT/test_default_shipped_rule_unexplained/results.csv --labels chamfer,unexplained \
+  --out $OUT/test_default_shipped_facing_rules.md
 # the closed-world table at 20 bodies (the classic family's 20 test bodies, re-meshed; canonical frame)
 [ -f data/humans_cpu/split.json ] || ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 \
   --topology notoes_collapse10pc --family classic
@@ -91,9 +100,10 @@ ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants noi
   --methods ifmatch,euclidean --canonical --out $OUT/closed20_shipped_variants --no-progress
 # how right the orientation decisions were, per shape (the README's counts)
 for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud \
-    test_default_shipped_partial test_default_shipped_outliers_noise test_default_shipped_clutter; do
+    test_default_shipped_partial test_default_shipped_outliers_noise test_default_shipped_clutter \
+    test_default_shipped_rule_unexplained; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
 done
-for R in val_search_wide val_default_wide_noisy_cloud; do
+for R in val_search_wide val_default_wide_noisy_cloud val_default_shipped; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/val/bench/transforms.json > $OUT/$R/orientation.md
 done
