@@ -84,6 +84,9 @@ sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV -
 python data_scripts/compare_runs.py $OUT/test_default_shipped/results.csv \
   $OUT/test_default_shipped_rule_unexplained/results.csv --labels chamfer,unexplained \
   --out $OUT/test_default_shipped_facing_rules.md
+python data_scripts/compare_runs.py $OUT/test_baselines/results.csv \
+  $OUT/test_default_shipped_rule_unexplained/results.csv --labels zoomout,default --method zoomout \
+  --other-method ifmatch --out $OUT/test_default_shipped_rule_unexplained_vs_zoomout.md
 # the closed-world table at 20 bodies (the classic family's 20 test bodies, re-meshed; canonical frame)
 [ -f data/humans_cpu/split.json ] || ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 \
   --topology notoes_collapse10pc --family classic

@@ -334,9 +334,11 @@ class InferConfig:
     # (open-world validation bodies: 1 of 2 back-to-front decisions turned around, none broken); costs a
     # second full fit. Only a searched frame is checked (not --up/--yaw/--canonical)
     orient_facing_check: bool = True
-    # how the facing check chooses (ifmatch.orient.FACING_RULES): "chamfer", the lower final Chamfer in file
-    # units, or "unexplained", the lower share of input points farther than outlier_threshold from the fit
-    orient_facing_rule: str = "chamfer"
+    # how the facing check chooses (ifmatch.orient.FACING_RULES): "unexplained", the lower share of input points
+    # farther than outlier_threshold from the fit (ties: the Chamfer), or "chamfer", the lower final Chamfer in
+    # file units (the rule before this option existed). Chosen on the open-world validation bodies (shipped
+    # model, default pipeline: back to front 3 -> 2 of 12); test: 3 -> 1 of 24 (README, "the open world")
+    orient_facing_rule: str = "unexplained"
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
     # bodies: docs/results/orientation/table.md)

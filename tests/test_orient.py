@@ -274,7 +274,7 @@ def test_facing_check_keeps_the_lower_chamfer_in_file_units(loaded, body, monkey
     model, cfg, tpl = loaded
     R = orient.yaw_rotation(180.0)
     _decide_as(monkeypatch, R)
-    fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
+    fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1", "infer.orient_facing_rule=chamfer"]
     off = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_check=false"]), tpl).fit(
         body, use_cache=False)
     assert "facing_check" not in off.orientation
@@ -312,7 +312,7 @@ def test_facing_check_unexplained_rule_keeps_the_fit_that_explains_more_of_the_i
     R = orient.yaw_rotation(180.0)
     _decide_as(monkeypatch, R)
     fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
-    on = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_rule=unexplained"]), tpl).fit(
+    on = Fitter(model, apply_overrides(cfg, fast), tpl).fit(  # the default rule
         body, use_cache=False)
     fc = on.orientation["facing_check"]
     u, c = fc["unexplained"], fc["file_scores"]
