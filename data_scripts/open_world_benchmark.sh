@@ -7,6 +7,8 @@ OW=data/open_world
 SHIPPED=ifmatch/assets/model_cpu.pt
 WIDE=ifmatch/assets/model_wide.pt
 EV="--pairs 48 --eval-points 1000 --variants remeshed --no-progress"
+# the facing rule the tables of the orientation search were measured with before "auto" became the default
+CH="--set infer.orient_facing_rule=chamfer"
 # an evaluate command in two processes: each fits half of the shapes (--fit-shard), then one run scores the pairs
 sharded() { "$@" --fit-shard 1/2 & local a=$!; "$@" --fit-shard 2/2 & local b=$!; wait $a; wait $b; "$@"; }
 # 24 test + 12 validation bodies, held out by construction, each file under its own facing/up axis/unit/offset
@@ -52,35 +54,45 @@ for M in shipped wide; do
 done
 # the default pipeline on the files as written: orientation search and facing check on (two shares of the fits
 # side by side, then the scoring run); and without the facing check (the search alone), for the paired difference
-sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_search_wide --no-progress
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --out $OUT/test_default_shipped
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --out $OUT/test_search_wide
 python data_scripts/compare_runs.py $OUT/test_default_shipped/results.csv $OUT/test_search_wide/results.csv \
   --labels shipped,wide --out $OUT/test_default_shipped_vs_wide.md
 # the default pipeline on the noisy clouds (model_wide.pt): validation (fits only: the facing check's decisions) and test
-sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_default_wide_noisy_cloud --no-progress
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/test_default_wide_noisy_cloud --no-progress
 for V in noisy_cloud partial outliers_noise clutter; do
-  sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+  sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
     --variants $V --methods ifmatch,euclidean --out $OUT/test_default_shipped_$V --no-progress
   python data_scripts/compare_runs.py $OUT/test_canonical_shipped_corrupted/$V/results.csv \
     $OUT/test_default_shipped_$V/results.csv --labels given,default --out $OUT/test_default_shipped_${V}_vs_given.md
 done
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --set infer.orient_facing_check=false --out $OUT/test_search_wide_nocheck
 python data_scripts/compare_runs.py $OUT/test_search_wide_nocheck/results.csv $OUT/test_search_wide/results.csv \
   --labels search,search+facing --out $OUT/test_search_wide_nocheck_vs_facing.md
 # the facing check's rule, chosen on the validation bodies (the default pipeline, shipped model: both facings'
 # figures are in the rows, so orientation_decisions.py replays each rule), then the chosen one on test
-sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch,euclidean --out $OUT/val_default_shipped --no-progress
+sharded ifmatch evaluate --set infer.orient_facing_rule=unexplained --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants noisy_cloud --methods ifmatch,euclidean --out $OUT/val_default_shipped_noisy_cloud --no-progress
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
   --set infer.orient_facing_rule=unexplained --out $OUT/test_default_shipped_rule_unexplained
+for V in partial noisy_cloud; do
+  sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+    --variants $V --methods ifmatch,euclidean --set infer.orient_facing_rule=unexplained \
+    --out $OUT/test_default_shipped_unexpl_$V --no-progress
+  python data_scripts/compare_runs.py $OUT/test_default_shipped_$V/results.csv \
+    $OUT/test_default_shipped_unexpl_$V/results.csv --labels chamfer,unexplained \
+    --out $OUT/test_default_shipped_${V}_facing_rules.md
+done
 python data_scripts/compare_runs.py $OUT/test_default_shipped/results.csv \
   $OUT/test_default_shipped_rule_unexplained/results.csv --labels chamfer,unexplained \
   --out $OUT/test_default_shipped_facing_rules.md
@@ -104,9 +116,9 @@ ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants noi
 # how right the orientation decisions were, per shape (the README's counts)
 for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud \
     test_default_shipped_partial test_default_shipped_outliers_noise test_default_shipped_clutter \
-    test_default_shipped_rule_unexplained; do
+    test_default_shipped_rule_unexplained test_default_shipped_unexpl_partial test_default_shipped_unexpl_noisy_cloud; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
 done
-for R in val_search_wide val_default_wide_noisy_cloud val_default_shipped; do
+for R in val_search_wide val_default_wide_noisy_cloud val_default_shipped val_default_shipped_noisy_cloud; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/val/bench/transforms.json > $OUT/$R/orientation.md
 done

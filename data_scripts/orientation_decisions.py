@@ -66,15 +66,15 @@ def errors(decisions: dict[str, dict], transforms: dict) -> list[dict]:
 
 
 def rule_summary(rows: list[dict]) -> dict | None:
-    """What each facing rule (:data:`ifmatch.orient.FACING_RULES`) would have kept, replayed from the recorded
+    """What each facing rule ("chamfer", "unexplained") would have kept, replayed from the recorded
     figures of both facings: shapes back to front (over 90 degrees) and within 30 degrees; None without them."""
-    from ifmatch.orient import FACING_RULES, facing_keeps_turned
+    from ifmatch.orient import facing_keeps_turned
 
     have = [r for r in rows if {"chamfer", "unexplained"} <= set(r["figures"])]
     if not have:
         return None
     out = {"shapes": len(have)}
-    for rule in FACING_RULES:
+    for rule in ("chamfer", "unexplained"):  # "auto" is one of them per input kind
         err = np.array([r["turned_error_deg"] if facing_keeps_turned(r["figures"]["chamfer"],
                                                                      r["figures"]["unexplained"], rule)
                         else r["search_error_deg"] for r in have])

@@ -335,10 +335,11 @@ class InferConfig:
     # second full fit. Only a searched frame is checked (not --up/--yaw/--canonical)
     orient_facing_check: bool = True
     # how the facing check chooses (ifmatch.orient.FACING_RULES): "unexplained", the lower share of input points
-    # farther than outlier_threshold from the fit (ties: the Chamfer), or "chamfer", the lower final Chamfer in
-    # file units (the rule before this option existed). Chosen on the open-world validation bodies (shipped
-    # model, default pipeline: back to front 3 -> 2 of 12); test: 3 -> 1 of 24 (README, "the open world")
-    orient_facing_rule: str = "unexplained"
+    # farther than outlier_threshold from the fit (ties: the Chamfer); "chamfer", the lower final Chamfer in file
+    # units (the rule before this option existed); "auto", unexplained for meshes and chamfer for point clouds.
+    # Chosen on the open-world validation bodies (shipped model, default pipeline): meshes back to front 3 -> 2
+    # of 12 with the unexplained share; clouds 1 and 1 (a tie: clouds keep the first rule)
+    orient_facing_rule: str = "auto"
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
     # bodies: docs/results/orientation/table.md)
@@ -352,7 +353,7 @@ class InferConfig:
                                         "quality_max_unexplained", "quality_max_chamfer"))
         _check_positive("infer", self, ("orient_steps", "orient_first_steps", "orient_keep"), allow_zero=True)
         _check_choice("infer", "orient", self.orient, ("search", "canonical"))
-        _check_choice("infer", "orient_facing_rule", self.orient_facing_rule, ("chamfer", "unexplained"))
+        _check_choice("infer", "orient_facing_rule", self.orient_facing_rule, ("auto", "chamfer", "unexplained"))
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",

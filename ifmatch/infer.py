@@ -571,10 +571,11 @@ class Fitter:
             tpls = [self.template_in_input_frame(f.inp, f.latent, f.rotation) for f in (best, other)]
             scores = [best.file_score, other.file_score]
             unexplained = [self._unexplained(f.inp, t) for f, t in zip((best, other), tpls)]
-            keep_turned = orient.facing_keeps_turned(scores, unexplained, self.cfg.infer.orient_facing_rule)
+            rule = orient.resolve_facing_rule(self.cfg.infer.orient_facing_rule, shape.is_mesh)
+            keep_turned = orient.facing_keeps_turned(scores, unexplained, rule)
             best, tpl = replace(other if keep_turned else best, timings=timings), tpls[int(keep_turned)]
             facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores,
-                      "unexplained": unexplained, "rule": self.cfg.infer.orient_facing_rule}
+                      "unexplained": unexplained, "rule": rule}
         inp, R = best.inp, best.rotation
         if tpl is None:
             tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template

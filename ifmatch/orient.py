@@ -473,7 +473,18 @@ def turned_decision(decision: Decision, vertices: np.ndarray) -> Decision:
 
 
 #: How the facing check chooses between the decided facing and its 180-degree partner (``infer.orient_facing_rule``).
-FACING_RULES = ("chamfer", "unexplained")
+FACING_RULES = ("auto", "chamfer", "unexplained")
+
+
+def resolve_facing_rule(rule: str, is_mesh: bool) -> str:
+    """The rule the facing check applies to one input: ``"auto"`` is ``"unexplained"`` for a mesh and
+    ``"chamfer"`` for a point cloud (each chosen on the open-world validation bodies: the unexplained share
+    decided fewer meshes back to front, and on clouds the two rules tied, so clouds keep the first rule)."""
+    if rule not in FACING_RULES:
+        raise InputError(f"infer.orient_facing_rule must be one of {list(FACING_RULES)}, got {rule!r}")
+    if rule == "auto":
+        return "unexplained" if is_mesh else "chamfer"
+    return rule
 
 
 def facing_keeps_turned(file_scores: list[float], unexplained: list[float], rule: str = "chamfer") -> bool:
@@ -481,9 +492,10 @@ def facing_keeps_turned(file_scores: list[float], unexplained: list[float], rule
 
     ``"chamfer"``: the lower final Chamfer in file units. ``"unexplained"``: the lower share of input points the
     fitted template leaves unexplained (farther than ``infer.outlier_threshold``), ties broken by the Chamfer.
+    ``"auto"`` must be resolved first (:func:`resolve_facing_rule`).
     """
-    if rule not in FACING_RULES:
-        raise InputError(f"infer.orient_facing_rule must be one of {list(FACING_RULES)}, got {rule!r}")
+    if rule not in ("chamfer", "unexplained"):
+        raise InputError(f"facing rule must be 'chamfer' or 'unexplained' (resolve 'auto' first), got {rule!r}")
     if rule == "unexplained":
         return (unexplained[1], file_scores[1]) < (unexplained[0], file_scores[0])
     return file_scores[1] < file_scores[0]

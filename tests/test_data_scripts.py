@@ -101,7 +101,7 @@ def test_every_ifmatch_command_of_the_open_world_recipe_parses():
     values = dict(re.findall(r"^([A-Z]+)=\$?\{?([^}\n]*?)\}?$", text, flags=re.M))
     values.update({"OUT": "results/open_world", "M": "shipped", "V": "noisy_cloud", "CK": "ifmatch/assets/model_cpu.pt",
                    "K": "1", "S": "test"})
-    values["EV"] = values["EV"].strip('"')
+    values = {k: v.strip('"') for k, v in values.items()}  # quoted values (EV, CH) are word-split by the shell
     parser = build_parser()
     n = 0
     for line in (ln.strip() for ln in text.splitlines()):

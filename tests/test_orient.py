@@ -303,8 +303,13 @@ def test_facing_rules():
     assert orient.facing_keeps_turned([2.0, 1.0], [0.1, 0.3], "unexplained") is False
     assert orient.facing_keeps_turned([1.0, 2.0], [0.3, 0.1], "unexplained") is True
     assert orient.facing_keeps_turned([2.0, 1.0], [0.2, 0.2], "unexplained") is True  # tie: the Chamfer
+    with pytest.raises(InputError, match="resolve 'auto' first"):
+        orient.facing_keeps_turned([1.0, 2.0], [0.1, 0.2], "auto")
+    assert orient.resolve_facing_rule("auto", True) == "unexplained"
+    assert orient.resolve_facing_rule("auto", False) == "chamfer"
+    assert orient.resolve_facing_rule("chamfer", True) == "chamfer"
     with pytest.raises(InputError, match="orient_facing_rule"):
-        orient.facing_keeps_turned([1.0, 2.0], [0.1, 0.2], "votes")
+        orient.resolve_facing_rule("votes", True)
 
 
 def test_facing_check_unexplained_rule_keeps_the_fit_that_explains_more_of_the_input(loaded, body, monkeypatch):
@@ -312,14 +317,20 @@ def test_facing_check_unexplained_rule_keeps_the_fit_that_explains_more_of_the_i
     R = orient.yaw_rotation(180.0)
     _decide_as(monkeypatch, R)
     fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
-    on = Fitter(model, apply_overrides(cfg, fast), tpl).fit(  # the default rule
+    on = Fitter(model, apply_overrides(cfg, fast), tpl).fit(  # the default rule ("auto": a mesh)
         body, use_cache=False)
     fc = on.orientation["facing_check"]
     u, c = fc["unexplained"], fc["file_scores"]
-    assert fc["rule"] == "unexplained" and all(0.0 <= x <= 1.0 for x in u)
+    assert all(0.0 <= x <= 1.0 for x in u)
     assert fc["kept"] == ("turned" if (u[1], c[1]) < (u[0], c[0]) else "search")
     # the recorded share is the kept fit's quality figure
     assert math.isclose(on.quality["unexplained"], u[fc["kept"] == "turned"], rel_tol=1e-12)
+    assert fc["rule"] == "unexplained"
+    # "auto" (the default) keeps the Chamfer rule for a point cloud
+    cloud = Shape(vertices=np.asarray(body.vertices), name="cloud")
+    fc = Fitter(model, apply_overrides(cfg, fast), tpl).fit(cloud, use_cache=False).orientation["facing_check"]
+    assert fc["rule"] == "chamfer" and fc["kept"] == ("turned" if fc["file_scores"][1] < fc["file_scores"][0]
+                                                      else "search")
     with pytest.raises(InputError, match="orient_facing_rule"):
         apply_overrides(cfg, ["infer.orient_facing_rule=votes"])
 
