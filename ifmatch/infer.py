@@ -642,12 +642,16 @@ class Fitter:
         timings["stage1"] += time.perf_counter() - t1
         return best[1], best[2], best[3]
 
-    def _unexplained(self, inp: FitInput, tpl: np.ndarray) -> float:
-        """Share of the input's points farther than ``infer.outlier_threshold`` (relative to the normalisation
-        scale) from a fitted dense template ``tpl`` in the input's frame (:func:`ifmatch.orient.fit_quality`)."""
+    def _fit_quality(self, inp: FitInput, tpl: np.ndarray, score: float, margin: float) -> dict:
+        """:func:`ifmatch.orient.fit_quality` of a fitted dense template ``tpl`` in the input's frame, both
+        scaled by the input's normalisation (distances relative to the shape's size)."""
         s = inp.normalisation.scale
         v = np.asarray(inp.shape.vertices, np.float64)
-        return orient.fit_quality(v / s, tpl / s, 0.0, float("nan"), self.cfg.infer.outlier_threshold)["unexplained"]
+        return orient.fit_quality(v / s, tpl / s, score, margin, self.cfg.infer.outlier_threshold)
+
+    def _unexplained(self, inp: FitInput, tpl: np.ndarray) -> float:
+        """Share of the input's points farther than ``infer.outlier_threshold`` from a fitted dense template."""
+        return self._fit_quality(inp, tpl, 0.0, float("nan"))["unexplained"]
 
     def _orientation_and_quality(self, inp: FitInput, decision, R: np.ndarray, tpl: np.ndarray,
                                  score: float) -> dict:
@@ -656,8 +660,7 @@ class Fitter:
         v = np.asarray(inp.shape.vertices, np.float64)
         o = {"how": decision.how, **orient.describe(R, v, inp.normalisation), "margin": decision.margin,
              "scores": decision.scores}
-        s = inp.normalisation.scale
-        q = orient.fit_quality(v / s, tpl / s, score, decision.margin, I.outlier_threshold)
+        q = self._fit_quality(inp, tpl, score, decision.margin)
         q["poor"] = orient.is_poor(q, I.quality_max_unexplained, I.quality_max_chamfer)
         return {"orientation": o, "quality": q}
 
