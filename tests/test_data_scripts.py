@@ -182,11 +182,35 @@ def test_every_data_script_compiles_and_answers_help(script):
     assert "usage" in p.stdout.lower()
 
 
-def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
+def _write_orientation_rows(folder, truth: dict, kept: dict) -> None:
+    """transforms.json of ``truth`` ({key: rotation}) and a results.csv of two pairs (s0->s1, s1->s2) whose
+    rows carry each shape's kept rotation, facing kept and, if given, both facings' figures: ``kept`` maps a
+    key to (rotation, facing kept[, chamfer [search, turned], unexplained [search, turned]])."""
     import csv as csv_
 
     import numpy as np
 
+    (folder / "transforms.json").write_text(json.dumps({k: {"rotation": v.tolist()} for k, v in truth.items()}))
+    with_figures = any(len(v) > 2 for v in kept.values())
+    figs = [f"facing_{g}_{f}" for g in ("chamfer", "unexplained") for f in ("search", "turned")] if with_figures \
+        else []
+    fields = ["variant", "method", "status", "source", "target"] + [
+        f"quality_{s}_{f}" for s in ("source", "target") for f in ["rotation", "facing_kept"] + figs]
+    with open(folder / "results.csv", "w", newline="") as f:
+        w = csv_.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for a, b in (("s0", "s1"), ("s1", "s2")):
+            row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
+            for side, n in (("source", a), ("target", b)):
+                R, k, *figures = kept[f"remeshed/{n}"]
+                row[f"quality_{side}_rotation"] = " ".join(f"{x:.9f}" for x in np.ravel(R))
+                row[f"quality_{side}_facing_kept"] = k
+                for g, vals in zip(("chamfer", "unexplained"), figures):
+                    row[f"quality_{side}_facing_{g}_search"], row[f"quality_{side}_facing_{g}_turned"] = vals
+            w.writerow(row)
+
+
+def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
     from ifmatch.orient import yaw_rotation
 
     truth = {f"remeshed/s{i}": yaw_rotation(37.0 * i) for i in range(3)}
@@ -194,19 +218,7 @@ def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
     kept = {"remeshed/s0": (truth["remeshed/s0"].T, "search"),
             "remeshed/s1": (truth["remeshed/s1"].T, "turned"),
             "remeshed/s2": (yaw_rotation(180.0) @ truth["remeshed/s2"].T, "turned")}
-    (tmp_path / "transforms.json").write_text(json.dumps({k: {"rotation": v.tolist()} for k, v in truth.items()}))
-    fields = ["variant", "method", "status", "source", "target"] + [
-        f"quality_{s}_{f}" for s in ("source", "target") for f in ("rotation", "facing_kept")]
-    with open(tmp_path / "results.csv", "w", newline="") as f:
-        w = csv_.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        for a, b in (("s0", "s1"), ("s1", "s2")):
-            row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
-            for side, n in (("source", a), ("target", b)):
-                R, k = kept[f"remeshed/{n}"]
-                row[f"quality_{side}_rotation"] = " ".join(f"{x:.9f}" for x in np.ravel(R))
-                row[f"quality_{side}_facing_kept"] = k
-            w.writerow(row)
+    _write_orientation_rows(tmp_path, truth, kept)
     p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
              str(tmp_path / "transforms.json"))
     assert p.returncode == 0, p.stderr
@@ -217,10 +229,6 @@ def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
 
 
 def test_orientation_decisions_replays_each_facing_rule(tmp_path):
-    import csv as csv_
-
-    import numpy as np
-
     from ifmatch.orient import yaw_rotation
 
     truth = {f"remeshed/s{i}": yaw_rotation(37.0 * i) for i in range(3)}
@@ -229,22 +237,7 @@ def test_orientation_decisions_replays_each_facing_rule(tmp_path):
     kept = {"remeshed/s0": (truth["remeshed/s0"].T, "search", [1.0, 2.0], [0.3, 0.1]),
             "remeshed/s1": (truth["remeshed/s1"].T, "turned", [2.0, 1.0], [0.1, 0.3]),
             "remeshed/s2": (yaw_rotation(180.0) @ truth["remeshed/s2"].T, "turned", [2.0, 1.0], [0.1, 0.2])}
-    (tmp_path / "transforms.json").write_text(json.dumps({k: {"rotation": v.tolist()} for k, v in truth.items()}))
-    figs = [f"facing_{g}_{f}" for g in ("chamfer", "unexplained") for f in ("search", "turned")]
-    fields = ["variant", "method", "status", "source", "target"] + [
-        f"quality_{s}_{f}" for s in ("source", "target") for f in ["rotation", "facing_kept"] + figs]
-    with open(tmp_path / "results.csv", "w", newline="") as f:
-        w = csv_.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        for a, b in (("s0", "s1"), ("s1", "s2")):
-            row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
-            for side, n in (("source", a), ("target", b)):
-                R, k, c, u = kept[f"remeshed/{n}"]
-                row[f"quality_{side}_rotation"] = " ".join(f"{x:.9f}" for x in np.ravel(R))
-                row[f"quality_{side}_facing_kept"] = k
-                for g, vals in (("chamfer", c), ("unexplained", u)):
-                    row[f"quality_{side}_facing_{g}_search"], row[f"quality_{side}_facing_{g}_turned"] = vals
-            w.writerow(row)
+    _write_orientation_rows(tmp_path, truth, kept)
     p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
              str(tmp_path / "transforms.json"))
     assert p.returncode == 0, p.stderr
