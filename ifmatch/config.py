@@ -305,6 +305,9 @@ class InferConfig:
     # same input, seed and machine give the same map. A cap makes the map depend on the machine's load; a stage
     # it cuts short is reported by a warning. ifmatch.infer.inference_config drops a cap stored with a checkpoint.
     time_budget_s: Optional[float] = None
+    # added to every fit's seed (its samples, batches and target subsets): rerun a benchmark with another value
+    # to see how much of a difference between two settings is the random draws alone
+    seed: int = 0
     # a source point whose distance to its deformed template exceeds this (normalised frame, unit sphere) is
     # flagged as an outlier by the map (ifmatch.match)
     outlier_threshold: float = 0.04
@@ -357,7 +360,7 @@ class InferConfig:
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",
-                                        "race_steps", "stage2_target_points", "dense_template_subdiv"),
+                                        "race_steps", "stage2_target_points", "dense_template_subdiv", "seed"),
                         allow_zero=True)
         if not 0.0 <= self.chamfer_trim < 1.0:
             raise InputError(f"infer.chamfer_trim must be in [0, 1), got {self.chamfer_trim!r}")

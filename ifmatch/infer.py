@@ -115,7 +115,7 @@ def inference_config(cfg, overrides: Sequence[str] = ()):
 # ----------------------------------------------------------------------------------------------------------
 #: Inference settings added after fits were first cached, and the value at which each behaves as before it
 #: existed: left out of a fit's cache key at that value (so that those fits are found again).
-KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer"}
+KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer", "seed": 0}
 
 
 class EarlyStop:
@@ -557,6 +557,7 @@ class Fitter:
             hit = self.cache.get(key)
             if hit is not None:
                 return hit
+        seed = int(seed) + self.cfg.infer.seed  # infer.seed shifts every fit's random draws (in the key above)
         inp = self.prepare(shape, seed)
         decision = orient.decide(self, inp, np.random.default_rng([int(seed), ORIENT_STREAM]))
         best = self._fit_in_frame(inp, decision)

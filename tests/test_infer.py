@@ -279,6 +279,22 @@ def test_fit_cache_keys(loaded, test_meshes, tmp_path):
     assert len(list(tmp_path.glob("fit-*.npz"))) == 3
 
 
+def test_infer_seed_shifts_every_fits_seed(loaded, test_meshes):
+    small = ("infer.n_restarts=1", "infer.stage1_steps=3", "infer.stage2_steps=3")
+    shape = test_meshes[0]
+    base, shifted = make_fitter(loaded, *small), make_fitter(loaded, *small, "infer.seed=1")
+    a = shifted.fit(shape, use_cache=False)
+    b = base.fit(shape, seed=1, use_cache=False)  # the same draws as seed 1 under infer.seed 0
+    np.testing.assert_array_equal(a.template_deformed, b.template_deformed)
+    c = base.fit(shape, use_cache=False)
+    assert not np.array_equal(a.template_deformed, c.template_deformed)
+    # its own cache key, while infer.seed=0 keeps the keys of older fits
+    assert shifted.cache_key(shape) != base.cache_key(shape)
+    assert make_fitter(loaded, *small, "infer.seed=0").cache_key(shape) == base.cache_key(shape)
+    with pytest.raises(InputError, match="seed"):
+        make_fitter(loaded, "infer.seed=-1")
+
+
 # ----------------------------------------------------------------------------------------------------------
 # rotations
 # ----------------------------------------------------------------------------------------------------------
