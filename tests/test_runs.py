@@ -33,6 +33,15 @@ def test_train_or_reuse_reuses_finished_runs_and_resumes_killed_ones(tmp_path, m
     (run / runs.DONE_FILE).unlink()  # killed after its last checkpoint: resumed
     runs.train_or_reuse(cfg, lambda: "data", run, progress=False)
     assert calls[-1]["resume"] is True
+    # an inference setting added or changed after the training does not make the run unfinished
+    from dataclasses import replace
+    later = replace(cfg, infer=replace(cfg.infer, stage2_steps=cfg.infer.stage2_steps + 1))
+    assert runs.train_or_reuse(later, lambda: pytest.fail("reused"), run, progress=False)["reused"]
+    done = json.loads((run / runs.DONE_FILE).read_text())
+    assert done["training_hash"] == config_hash(cfg, runs.TRAINING_SECTIONS)
+    # a done file from before the training hash: matched on the whole config, as it was written
+    (run / runs.DONE_FILE).write_text(json.dumps({"config_hash": config_hash(cfg), "summary": {}}))
+    assert runs.train_or_reuse(cfg, lambda: pytest.fail("reused"), run, progress=False)["reused"]
     other = get_preset("cpu")  # another config in the same folder is not "finished"
     runs.train_or_reuse(other, lambda: "data", run, progress=False)
     assert len(calls) == 3 and loads == [1]

@@ -32,6 +32,9 @@ CANONICAL = "infer.orient=canonical"
 SURFACE_ONLY_OVERRIDES: tuple[str, ...] = ("loss.sdr=0", "loss.smooth=0", "loss.vol=0")
 #: Written into a run folder when its training has finished.
 DONE_FILE = "done.json"
+#: the config sections a training reads: a finished run is reused whatever the inference settings (which a study
+#: may add or change after the training)
+TRAINING_SECTIONS = ("data", "model", "loss", "train")
 
 
 def read_split(data_dir: str | os.PathLike) -> dict:
@@ -60,7 +63,8 @@ def train_or_reuse(cfg, data_loader: Callable[[], Any], run_dir: str | os.PathLi
     """Train ``cfg`` into ``run_dir`` unless a finished run of the same config is there.
 
     A run is finished when ``run_dir/done.json`` (written here after :func:`ifmatch.train.train` returns)
-    names the same config hash and ``last.pt`` exists. A ``last.pt`` without it (a killed run) is resumed.
+    names the same hash of the training sections (:data:`TRAINING_SECTIONS`; a file written before that hash
+    existed: of the whole config) and ``last.pt`` exists. A ``last.pt`` without it (a killed run) is resumed.
     ``data_loader`` is called only when training is needed (preprocessing is cached on disk anyway).
 
     Returns
@@ -70,17 +74,18 @@ def train_or_reuse(cfg, data_loader: Callable[[], Any], run_dir: str | os.PathLi
     run_dir = Path(run_dir)
     ckpt = run_dir / "last.pt"
     done = run_dir / DONE_FILE
-    h = config_hash(cfg)
+    h, th = config_hash(cfg), config_hash(cfg, TRAINING_SECTIONS)
     if done.is_file() and ckpt.is_file():
         try:
             info = json.loads(done.read_text())
         except json.JSONDecodeError:
             info = {}
-        if info.get("config_hash") == h:
+        # the sections training reads; a done file from before "training_hash" existed matches on the whole config
+        if info.get("training_hash", None) == th or info.get("config_hash") == h:
             return {"checkpoint": ckpt, "reused": True, "summary": info.get("summary", {})}
     summary = train(cfg, data_loader(), run_dir, resume=ckpt.is_file(), progress=progress, device=device)
     keep = {k: v for k, v in summary.items() if k in ("steps", "seconds", "stopped", "last")}
-    atomic_write_bytes(done, json.dumps({"config_hash": h, "summary": keep}, indent=1).encode())
+    atomic_write_bytes(done, json.dumps({"config_hash": h, "training_hash": th, "summary": keep}, indent=1).encode())
     return {"checkpoint": ckpt, "reused": False, "summary": keep}
 
 
