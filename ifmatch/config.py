@@ -210,12 +210,17 @@ class LossConfig:
     volume_form: str = "deformation"
     # L_surf: Euclidean norm (paper, Eq. 1) or squared norm (public code)
     surf_squared: bool = False
+    # L_smooth and L_vol (Eq. 5-6) on the first this many of each shape's SDR volume points only (they are
+    # i.i.d. draws, so it is a random subset: an unbiased estimate of the same means, from fewer Jacobians);
+    # 0 = on every SDR point, as in the paper. L_SDR always uses every point
+    jacobian_points: int = 0
 
     def __post_init__(self) -> None:
         _check_positive("loss", self, ("sdf", "surf", "sdr", "smooth", "vol", "latent", "sdf_value",
                                        "sdf_offsurface", "sdf_normal", "sdf_eikonal", "offsurface_c",
                                        "sdr_eps0", "sdr_surface"), allow_zero=True)
         _check_positive("loss", self, ("sdr_eta", "sdr_k", "sdr_surface_eta"))
+        _check_positive("loss", self, ("jacobian_points",), allow_zero=True)
         _check_choice("loss", "sdr_kernel", self.sdr_kernel, ("multiquadric", "linear"))
         _check_choice("loss", "volume_form", self.volume_form, ("deformation", "displacement"))
         if self.sdr_kernel == "multiquadric" and self.sdr_eps0 <= 0:
@@ -639,6 +644,11 @@ def from_dict(d: dict[str, Any]) -> Config:
     return Config(name=name, **built)
 
 
+#: settings added after configs were hashed (checkpoints, study folders, finished runs): at these values they
+#: are left out of :func:`config_hash`, so that the hashes of configs from before them stay as they were
+HASH_NEUTRAL: dict[tuple[str, str], Any] = {("loss", "jacobian_points"): 0, ("infer", "seed"): 0}
+
+
 def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:
     """A short stable hash (12 hex digits) of the config's settings.
 
@@ -651,6 +661,9 @@ def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:
     for k in keys:
         if k not in SECTIONS:
             raise InputError(f"unknown config section {k!r}; sections: {list(SECTIONS)}")
+    for (sec, key), neutral in HASH_NEUTRAL.items():
+        if d[sec].get(key) == neutral:
+            d[sec].pop(key)
     payload = json.dumps({k: d[k] for k in keys}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()[:12]
 

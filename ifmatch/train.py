@@ -243,9 +243,15 @@ class StepLoss(nn.Module):
             return {"sdr": zero, "smooth": zero, "vol": zero}
         out = {}
         J = None
+        M = L.jacobian_points if 0 < L.jacobian_points < batch["t_volume"].shape[1] else 0
         if need_jac and self.jacobian == "forward" and not self.model.defnet.drop.active:
             t = batch["t_volume"]
-            disp, J = self.model.displacement_jacobian_with(self.model.deform_params(z), t)
+            params = self.model.deform_params(z)
+            if M:  # tangents on the first M points only, plain values on the rest (for L_SDR)
+                disp, J = self.model.displacement_jacobian_with(params, t[:, :M])
+                disp = torch.cat([disp, self.model.displacement_with(params, t[:, M:])], dim=1)
+            else:
+                disp, J = self.model.displacement_jacobian_with(params, t)
         else:
             t = batch["t_volume"].clone().requires_grad_(need_jac)
             disp = self.model.displacement(z, t)
@@ -256,7 +262,9 @@ class StepLoss(nn.Module):
         else:
             out["sdr"] = zero
         if need_jac:
-            J = losses.jacobian(disp, t) if J is None else J
+            if J is None:  # reverse mode: the same subset as forward mode (no saving there)
+                J = losses.jacobian(disp, t)
+                J = J[:, :M] if M else J
             out["smooth"] = losses.smoothness_loss(J)
             out["vol"] = losses.volume_loss(J, form=L.volume_form)
         else:

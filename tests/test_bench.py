@@ -94,6 +94,14 @@ def test_train_flop_model_matches_profiler():
                                          + cfg.data.n_sdr)
     # the profiler also counts the small elementwise multiplies and the RBF solve's bmm; the model does not
     assert 0.97 * counted <= fl["total"] <= counted
+    # the Jacobian on a quarter of the volume points (loss.jacobian_points): the model follows the profiler
+    sub = replace(cfg, loss=replace(cfg.loss, jacobian_points=cfg.data.n_sdr // 4))
+    model.zero_grad(set_to_none=True)
+    with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
+        total, _ = total_loss(StepLoss(model, sub, data)(batch), loss_weights(sub.loss))
+        total.backward()
+    counted_sub = sum(e.flops for e in prof.key_averages() if e.flops)
+    assert 0.97 * counted_sub <= train_step_flops(sub)["total"] <= counted_sub < 0.9 * counted
     # without the Jacobian terms the volume set is a plain forward + backward
     no_jac = replace(cfg, loss=replace(cfg.loss, smooth=0.0, vol=0.0))
     assert train_step_flops(no_jac)["defieldnet_volume"] == fl["defieldnet_volume"] // 4

@@ -19,7 +19,7 @@ from _fixtures import QUICK_STEPS, humans_dir, quick_cfg, quick_run, subprocess_
 from _synthetic import ellipsoid_training_data, regression_config
 from ifmatch import checkpoint as C
 from ifmatch import cli
-from ifmatch.config import apply_overrides
+from ifmatch.config import apply_overrides, config_hash
 from ifmatch import train as T
 from ifmatch.errors import CheckpointError, InputError
 from ifmatch.model import IFMatchModel
@@ -118,6 +118,34 @@ def test_training_losses_match_the_values_recorded_before_the_refactor(tmp_path,
     assert set(rows[0]) - {"step", "epoch", "seconds"} == set(recorded)
     for term, values in recorded.items():
         np.testing.assert_allclose([r[term] for r in rows], values, rtol=TRAIN_RTOL, atol=TRAIN_ATOL, err_msg=term)
+
+
+def test_jacobian_points_put_smoothness_and_volume_on_a_subset_and_sdr_on_every_point():
+    template, shapes = ellipsoid_training_data(n_shapes=4)
+    data = T.TrainingSet(template, shapes)
+    cfg = regression_config("paper")
+    n = cfg.data.n_sdr
+    M = n // 4
+    sub = apply_overrides(cfg, [f"loss.jacobian_points={M}"])
+    torch.manual_seed(0)
+    model = IFMatchModel(cfg.model, len(data))
+    batch = T.make_batch(data, np.arange(4), cfg, np.random.default_rng(0))
+    first = dict(batch, t_volume=batch["t_volume"][:, :M], t_volume_sdf=batch["t_volume_sdf"][:, :M])
+    full = T.StepLoss(model, cfg, data)(batch)
+    on_first = T.StepLoss(model, cfg, data)(first)
+    for mode in ("forward", "autograd"):
+        terms = T.StepLoss(model, sub, data, jacobian=mode)(batch)
+        for k in ("smooth", "vol"):  # the first M points' Jacobians only
+            assert float(terms[k]) == pytest.approx(float(on_first[k]), rel=1e-5), (mode, k)
+            assert float(terms[k]) != pytest.approx(float(full[k]), rel=1e-3), (mode, k)
+        assert float(terms["sdr"]) == pytest.approx(float(full["sdr"]), rel=1e-6), mode  # every point
+    # a subset as large as the batch is the full term; 0 (the default) leaves every config hash as it was
+    same = T.StepLoss(model, apply_overrides(cfg, [f"loss.jacobian_points={n}"]), data)(batch)
+    assert float(same["smooth"]) == pytest.approx(float(full["smooth"]), rel=1e-6)
+    assert config_hash(apply_overrides(cfg, ["loss.jacobian_points=0"])) == config_hash(cfg)
+    assert config_hash(sub) != config_hash(cfg)
+    with pytest.raises(InputError, match="jacobian_points"):
+        apply_overrides(cfg, ["loss.jacobian_points=-1"])
 
 
 @pytest.mark.parametrize("activation", ["relu", "sine"])

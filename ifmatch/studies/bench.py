@@ -91,7 +91,8 @@ def train_step_flops(cfg, batch_size: int | None = None) -> dict[str, Any]:
     - SDFNet on ``n_sdf_surface + n_sdf_volume`` points per shape, with the eikonal/normal gradient ("gradient");
     - DeFieldNet on ``n_surface`` template surface points (L_surf, "plain");
     - DeFieldNet on ``n_sdr`` template volume points (L_SDR, and the Jacobian for L_smooth / L_vol:
-      "jacobian"; "plain" when both Jacobian weights are 0);
+      "jacobian" on ``loss.jacobian_points`` of them, default all; "plain" on the rest, and on all of them when
+      both Jacobian weights are 0);
     - the hypernetwork heads (one per weight and per bias tensor of each target net), forward + backward (x3),
       once per call: Hyper-S once, Hyper-D once per DeFieldNet point set (``StepLoss`` calls it twice).
 
@@ -126,7 +127,9 @@ def train_step_flops(cfg, batch_size: int | None = None) -> dict[str, Any]:
     need_jac = w["smooth"] != 0 or w["vol"] != 0
     out["defieldnet_volume"] = 0
     if w["sdr"] != 0 or need_jac:
-        out["defieldnet_volume"] = B * d.n_sdr * f_def * PASS_MULTIPLIER["jacobian" if need_jac else "plain"]
+        n_jac = min(cfg.loss.jacobian_points or d.n_sdr, d.n_sdr) if need_jac else 0  # loss.jacobian_points
+        out["defieldnet_volume"] = B * f_def * (n_jac * PASS_MULTIPLIER["jacobian"]
+                                                + (d.n_sdr - n_jac) * PASS_MULTIPLIER["plain"])
         hyper_d_calls += 1
     out["hyper_s"] = B * heads(sdf_shapes) * PASS_MULTIPLIER["plain"] if use_sdf else 0
     out["hyper_d"] = B * heads(def_shapes) * PASS_MULTIPLIER["plain"] * hyper_d_calls
