@@ -119,6 +119,10 @@ for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud tes
     test_default_shipped_rule_unexplained test_default_shipped_unexpl_partial test_default_shipped_unexpl_noisy_cloud; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
 done
+# what the decisions cost: the default pipeline's pairs by their worse decision, against the orientation given
+python data_scripts/orientation_decisions.py $OUT/test_default_shipped_rule_unexplained \
+  --transforms $OW/test/bench/transforms.json --given $OUT/test_canonical_shipped \
+  > $OUT/test_default_shipped_rule_unexplained/orientation_cost.md
 for R in val_search_wide val_default_wide_noisy_cloud val_default_shipped val_default_shipped_noisy_cloud; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/val/bench/transforms.json > $OUT/$R/orientation.md
 done

@@ -6,10 +6,14 @@ Each benchmark row carries the rotation each shape was fitted at (``quality_sour
 (``ifmatch.data.openworld.FileTransform``). Per shape this prints the angle between the kept rotation and the
 truth, the same for the search's own decision (the kept one turned back when the check turned it), and a
 summary: shapes within 30 degrees, back to front or upside down (over 90 degrees), before and after the
-check, and how many decisions the check turned right and wrong.
+check, and how many decisions the check turned right and wrong. With ``--given RUN`` (the same pairs with the
+orientation given, ``--canonical`` on the canonical copies), the pairs are split by the larger decision error of
+their two shapes, each group's mean set against the same pairs' with the orientation given, and how much of
+the run's mean the worst group adds.
 
     python data_scripts/orientation_decisions.py results/open_world/test_search_wide
     python data_scripts/orientation_decisions.py OUT --transforms data/open_world/test/bench/transforms.json
+    python data_scripts/orientation_decisions.py OUT --given results/open_world/test_canonical_shipped
 """
 
 from __future__ import annotations
@@ -92,12 +96,44 @@ def summary(rows: list[dict]) -> dict:
             "turned_right": int(((s > 90) & (k < 90)).sum()), "turned_wrong": int(((s < 90) & (k > 90)).sum())}
 
 
+#: pair groups of :func:`pair_breakdown`: the larger decision error of a pair's two shapes, in degrees
+ANGLE_GROUPS = ((0.0, 30.0), (30.0, 60.0), (60.0, 180.1))
+
+
+def _pair_errors(results_csv: Path, method: str) -> dict[tuple[str, str, str], float]:
+    with open(results_csv, newline="") as f:
+        return {(r["variant"], r["source"], r["target"]): float(r["error_x100"]) for r in csv.DictReader(f)
+                if r.get("method") == method and r.get("status") == "ok"}
+
+
+def pair_breakdown(results_csv: Path, given_csv: Path, rows: list[dict], method: str = "ifmatch") -> list[dict]:
+    """The pairs of both runs grouped by the larger decision error of their shapes (:data:`ANGLE_GROUPS`):
+    per group the pair count, both runs' means over those pairs, and the group's share of the run's mean
+    (``sum of its errors / all pairs``) against the same with the orientation given."""
+    angle = {r["shape"]: r["error_deg"] for r in rows}
+    run, given = _pair_errors(results_csv, method), _pair_errors(given_csv, method)
+    both = [k for k in run if k in given and f"{k[0]}/{k[1]}" in angle and f"{k[0]}/{k[2]}" in angle]
+    if not both:
+        return []
+    out = []
+    for lo, hi in ANGLE_GROUPS:
+        ks = [k for k in both if lo <= max(angle[f"{k[0]}/{k[1]}"], angle[f"{k[0]}/{k[2]}"]) < hi]
+        e, g = np.array([run[k] for k in ks]), np.array([given[k] for k in ks])
+        out.append({"degrees": [lo, min(hi, 180.0)], "pairs": len(ks), "of": len(both),
+                    "mean": float(e.mean()) if len(ks) else float("nan"),
+                    "mean_given": float(g.mean()) if len(ks) else float("nan"),
+                    "adds_to_mean": float((e - g).sum() / len(both))})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", type=Path, help="an `ifmatch evaluate` output folder (or its results.csv)")
     ap.add_argument("--transforms", type=Path, default=None,
                     help="the benchmark's transforms.json (default: next to the benchmark recorded in results.json)")
     ap.add_argument("--method", default="ifmatch")
+    ap.add_argument("--given", type=Path, default=None,
+                    help="the same pairs with the orientation given (an evaluate folder or its results.csv)")
     a = ap.parse_args(argv)
     csv_path = a.results / "results.csv" if a.results.is_dir() else a.results
     if not csv_path.is_file():
@@ -127,6 +163,19 @@ def main(argv=None) -> int:
     print(f"\n{s['shapes']} shapes: within 30 deg {s['within_30_search']} -> {s['within_30_kept']} (search -> kept), "
           f"over 90 deg {s['over_90_search']} -> {s['over_90_kept']}; the facing check turned {s['turned']}: "
           f"{s['turned_right']} right, {s['turned_wrong']} wrong")
+    if a.given is not None:
+        given_csv = a.given / "results.csv" if a.given.is_dir() else a.given
+        if not given_csv.is_file():
+            print(f"orientation_decisions: {given_csv}: no such file", file=sys.stderr)
+            return 2
+        groups = pair_breakdown(csv_path, given_csv, rows, a.method)
+        print("\n| larger decision error of the pair | pairs | mean x100 | same pairs, orientation given | "
+              "adds to the run's mean |")
+        print("|---|---|---|---|---|")
+        for g in groups:
+            print(f"| {g['degrees'][0]:.0f}-{g['degrees'][1]:.0f} deg | {g['pairs']} of {g['of']} | {g['mean']:.2f} | "
+                  f"{g['mean_given']:.2f} | {g['adds_to_mean']:+.2f} |")
+        s["pair_groups"] = groups
     print(json.dumps(s))
     return 0
 

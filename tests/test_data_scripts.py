@@ -182,10 +182,11 @@ def test_every_data_script_compiles_and_answers_help(script):
     assert "usage" in p.stdout.lower()
 
 
-def _write_orientation_rows(folder, truth: dict, kept: dict) -> None:
+def _write_orientation_rows(folder, truth: dict, kept: dict, errors: tuple | None = None) -> None:
     """transforms.json of ``truth`` ({key: rotation}) and a results.csv of two pairs (s0->s1, s1->s2) whose
     rows carry each shape's kept rotation, facing kept and, if given, both facings' figures: ``kept`` maps a
-    key to (rotation, facing kept[, chamfer [search, turned], unexplained [search, turned]])."""
+    key to (rotation, facing kept[, chamfer [search, turned], unexplained [search, turned]]); ``errors``, the
+    two pairs' error_x100."""
     import csv as csv_
 
     import numpy as np
@@ -196,11 +197,14 @@ def _write_orientation_rows(folder, truth: dict, kept: dict) -> None:
         else []
     fields = ["variant", "method", "status", "source", "target"] + [
         f"quality_{s}_{f}" for s in ("source", "target") for f in ["rotation", "facing_kept"] + figs]
+    fields += ["error_x100"] if errors is not None else []
     with open(folder / "results.csv", "w", newline="") as f:
         w = csv_.DictWriter(f, fieldnames=fields)
         w.writeheader()
-        for a, b in (("s0", "s1"), ("s1", "s2")):
+        for i, (a, b) in enumerate((("s0", "s1"), ("s1", "s2"))):
             row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
+            if errors is not None:
+                row["error_x100"] = errors[i]
             for side, n in (("source", a), ("target", b)):
                 R, k, *figures = kept[f"remeshed/{n}"]
                 row[f"quality_{side}_rotation"] = " ".join(f"{x:.9f}" for x in np.ravel(R))
@@ -226,6 +230,29 @@ def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
     assert s == {"shapes": 3, "within_30_search": 2, "within_30_kept": 2, "over_90_search": 1, "over_90_kept": 1,
                  "turned": 2, "turned_right": 1, "turned_wrong": 1}
     assert "facing rules replayed" not in p.stdout  # no figures of both facings in these rows
+
+
+def test_orientation_decisions_splits_the_pairs_by_their_worse_decision(tmp_path):
+    from ifmatch.orient import yaw_rotation
+
+    truth = {f"remeshed/s{i}": yaw_rotation(37.0 * i) for i in range(3)}
+    # s0 and s1 decided 10 degrees off, s2 back to front: pair s0->s1 in the first group, s1->s2 in the last
+    kept = {"remeshed/s0": (yaw_rotation(10.0) @ truth["remeshed/s0"].T, "search"),
+            "remeshed/s1": (yaw_rotation(-10.0) @ truth["remeshed/s1"].T, "search"),
+            "remeshed/s2": (yaw_rotation(180.0) @ truth["remeshed/s2"].T, "search")}
+    run, given = tmp_path / "run", tmp_path / "given"
+    run.mkdir(), given.mkdir()
+    _write_orientation_rows(run, truth, kept, errors=(5.0, 40.0))
+    _write_orientation_rows(given, truth, kept, errors=(4.0, 6.0))
+    p = _run("orientation_decisions.py", str(run), "--transforms", str(run / "transforms.json"), "--given",
+             str(given / "results.csv"))
+    assert p.returncode == 0, p.stderr
+    groups = json.loads(p.stdout.strip().splitlines()[-1])["pair_groups"]
+    assert [g["pairs"] for g in groups] == [1, 0, 1] and all(g["of"] == 2 for g in groups)
+    assert groups[0]["mean"] == 5.0 and groups[0]["mean_given"] == 4.0 and groups[0]["adds_to_mean"] == 0.5
+    assert groups[2]["mean"] == 40.0 and groups[2]["adds_to_mean"] == 17.0 and groups[1]["adds_to_mean"] == 0.0
+    assert _run("orientation_decisions.py", str(run), "--transforms", str(run / "transforms.json"), "--given",
+                str(tmp_path / "nowhere")).returncode == 2
 
 
 def test_orientation_decisions_replays_each_facing_rule(tmp_path):
