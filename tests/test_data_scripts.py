@@ -271,3 +271,18 @@ def test_orientation_decisions_replays_each_facing_rule(tmp_path):
     # chamfer keeps: s0 search (right), s1 turned (right), s2 turned (wrong); unexplained: s0 turned (wrong),
     # s1 search (wrong), s2 search (right)
     assert "chamfer: 1 of 3 back to front" in p.stdout and "unexplained: 2 of 3 back to front" in p.stdout
+
+
+def test_compare_training_logs_means_each_window_and_term(tmp_path):
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    a.write_text("\n".join(json.dumps({"step": s, "total": 10.0, "surf": 1.0}) for s in range(10, 210, 10)) + "\n")
+    # b: twice a's surf in the second window, a line cut by a kill at the end
+    b.write_text("\n".join(json.dumps({"step": s, "total": 10.0, "surf": 1.0 if s <= 100 else 2.0})
+                           for s in range(10, 210, 10)) + '\n{"step": 21')
+    p = _run("compare_training_logs.py", str(a), str(b), "--window", "100", "--terms", "total,surf")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["windows"] == 2 and s["last_window"] == 200
+    assert s["last_ratio"] == {"total": 1.0, "surf": 2.0} and s["mean_ratio"]["surf"] == 1.5
+    assert "| 101-200 | surf | 1 | 2 | 2.000 |" in p.stdout
+    assert _run("compare_training_logs.py", str(a), str(tmp_path / "none.jsonl")).returncode == 2
