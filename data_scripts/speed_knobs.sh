@@ -15,8 +15,12 @@ if [ $# -gt 0 ]; then
   KNOBS=("$@")
 else
   KNOBS=("infer.race_steps=25" "infer.stage2_target_points=2500" "infer.race_steps=25 infer.stage2_target_points=2500"
-         "infer.n_restarts=1" "infer.seed=1" "infer.n_points=500" "infer.stage1_steps=40"
-         "infer.stage1_steps=40 infer.n_points=500")
+         "infer.n_restarts=1" "infer.seed=1" "infer.n_points=500" "infer.n_points=500 infer.stage2_target_points=2500"
+         "infer.stage1_steps=40" "infer.stage1_steps=40 infer.n_points=500"
+         "infer.stage1_steps=40 infer.n_points=500 infer.stage2_target_points=2500"  # = --fast
+         "infer.stage2_lr=2e-3" "infer.stage1_steps=40 infer.stage2_lr=2e-3 infer.stage2_steps=150"
+         "infer.stage2_steps=500"
+         "infer.stage1_steps=40 infer.n_points=500 infer.stage2_target_points=2500 infer.stage2_steps=500")
 fi
 for rep in 1 2; do
   for cfg in default "${KNOBS[@]}"; do
@@ -27,7 +31,7 @@ for rep in 1 2; do
 done
 for cfg in "${KNOBS[@]}"; do
   SETS=(); for s in $cfg; do SETS+=(--set "$s"); done
-  NAME=$(echo "$cfg" | tr ' =.' '_--')
+  NAME=$(echo "$cfg" | sed 's/ /_/g; s/=/-/g; s/\./_/g')
   for split in val test; do
     P=48; [ $split = val ] && P=24
     SUFFIX=""; [ $split = val ] && SUFFIX="_val"  # the test runs keep the folder names of the first rows

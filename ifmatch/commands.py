@@ -19,7 +19,7 @@ from pathlib import Path
 
 from . import train as training
 from .checkpoint import parse_device, read_checkpoint
-from .config import LOSS_WEIGHTS, ORIENT_AXES, apply_overrides, get_preset, loss_preset
+from .config import FAST_OVERRIDES, LOSS_WEIGHTS, ORIENT_AXES, apply_overrides, get_preset, loss_preset
 from .cli import nonnegative_int, positive_int
 from .data.io import check_out_not_input, load_shape, save_map
 from .match import Matcher, describe_fit, fit_warning
@@ -126,6 +126,9 @@ def _add_match(sub) -> None:
                    help="the inputs' facing about their up axis, degrees (default: decided per shape)")
     p.add_argument("--canonical", action="store_true",
                    help="the inputs are already in the canonical frame (Y up, facing +Z): no orientation search")
+    p.add_argument("--fast", action="store_true",
+                   help="about half the fitting time at the held-out accuracy within noise: "
+                   + " ".join(FAST_OVERRIDES) + " (--set applies after it)")
     p.set_defaults(func=_cli_match)
 
 
@@ -146,8 +149,9 @@ def _cli_match(args: argparse.Namespace) -> int:
         check_out_not_input(args.render, args.source, args.target, args.out, option="--render")
     src = load_shape(args.source)
     tgt = load_shape(args.target)
+    fast = list(FAST_OVERRIDES) if args.fast else []
     matcher = Matcher(args.checkpoint,
-                      overrides=list(args.overrides) + orient_overrides(args.up, args.yaw, args.canonical))
+                      overrides=fast + list(args.overrides) + orient_overrides(args.up, args.yaw, args.canonical))
     res, t = matcher.match(src, tgt, seed=args.seed)
     for who, shape in (("source", src), ("target", tgt)):
         fit = matcher.fit(shape, seed=args.seed)  # cached: the fit the map came from

@@ -396,13 +396,15 @@ LOSS_WEIGHTS: dict[str, dict[str, Any]] = {
     "paper": dict(sdf=1.0, surf=500.0, sdr=50.0, smooth=5.0, vol=20.0, latent=1e-3,
                   sdf_value=3e3, sdf_offsurface=1e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
                   sdr_kernel="multiquadric", sdr_eps0=1e-2, sdr_eta=0.1, sdr_k=8,
-                  sdr_surface=0.0, sdr_surface_eta=0.5, volume_form="deformation", surf_squared=False),
+                  sdr_surface=0.0, sdr_surface_eta=0.5, volume_form="deformation", surf_squared=False,
+                  jacobian_points=0),
     # the public code (docs/method_notes.md): off-surface 5e2, surf 5e3 squared, vol 0.1 on det(grad D), linear kernel,
     # SDR 2e2 on near-surface points (clamp 0.1) + 2e2 on template surface points (clamp 0.5)
     "upstream": dict(sdf=1.0, surf=5e3, sdr=2e2, smooth=5.0, vol=0.1, latent=1e6 / 256,
                      sdf_value=3e3, sdf_offsurface=5e2, sdf_normal=1e2, sdf_eikonal=5e1, offsurface_c=100.0,
                      sdr_kernel="linear", sdr_eps0=1e-3, sdr_eta=0.1, sdr_k=8,
-                     sdr_surface=2e2, sdr_surface_eta=0.5, volume_form="displacement", surf_squared=True),
+                     sdr_surface=2e2, sdr_surface_eta=0.5, volume_form="displacement", surf_squared=True,
+                     jacobian_points=0),
 }
 
 
@@ -642,6 +644,14 @@ def from_dict(d: dict[str, Any]) -> Config:
             raise InputError(f"unknown config key(s) {[f'{sec}.{k}' for k in unknown]}")
         built[sec] = cls(**{k: _check_value(f"{sec}.{k}", v, types[k]) for k, v in sub.items()})
     return Config(name=name, **built)
+
+
+#: ``--fast`` of ``ifmatch match`` / ``ifmatch evaluate`` (applied before any ``--set``): 40 stage-1 steps
+#: instead of 100, 500 points per step instead of 1,000, stage 2's Chamfer on a fixed 2,500-point subset of the
+#: input. About 0.46x the CPU-seconds of a fit (``bash data_scripts/speed_knobs.sh``); held-out error within
+#: the noise of the random draws (README, "Benchmarks"). Not the default: every table was measured without it.
+FAST_OVERRIDES: tuple[str, ...] = ("infer.stage1_steps=40", "infer.n_points=500",
+                                   "infer.stage2_target_points=2500")
 
 
 #: settings added after configs were hashed (checkpoints, study folders, finished runs): at these values they

@@ -28,3 +28,46 @@ def test_write_loss_figure(quick_run, tmp_path):
     commands.write_loss_figure(run)  # an empty log: no figure, no error
     commands.write_loss_figure(tmp_path / "nothing_here")
     assert not (run / "loss_curves.png").exists()
+
+
+class _Stop(BaseException):
+    """Raised by a spy once it has seen what it was called with."""
+
+
+def test_fast_applies_its_settings_before_set(tmp_path, monkeypatch):
+    import pytest
+
+    from ifmatch.config import FAST_OVERRIDES, apply_overrides, get_preset
+    from ifmatch.eval import benchmark
+
+    seen = []
+
+    def spy_matcher(checkpoint, overrides=()):
+        seen.append(list(overrides))
+        raise _Stop
+
+    def spy_build(names, checkpoint, surface_only, overrides, cache_dir=None):
+        seen.append(list(overrides))
+        raise _Stop
+
+    monkeypatch.setattr(commands, "Matcher", spy_matcher)
+    monkeypatch.setattr(benchmark, "build_methods", spy_build)
+    monkeypatch.setattr(benchmark, "_plan_from_args", lambda args: None)
+    monkeypatch.setattr(benchmark, "check_out_dir", lambda out, plan: None)
+    a, b = tmp_path / "a.xyz", tmp_path / "b.xyz"
+    for f in (a, b):
+        f.write_text("".join(f"{i % 7} {i % 5} {i % 3}\n" for i in range(40)))
+    parser = build_parser()
+    for argv in (["match", str(a), str(b), "--out", str(tmp_path / "m.txt"), "--fast", "--set", "infer.n_points=700"],
+                 ["evaluate", "--benchmark", str(tmp_path), "--out", str(tmp_path / "r"), "--fast", "--set",
+                  "infer.n_points=700"]):
+        args = parser.parse_args(argv)
+        with pytest.raises(_Stop):
+            args.func(args)
+        assert seen[-1][:len(FAST_OVERRIDES)] == list(FAST_OVERRIDES) and "infer.n_points=700" in seen[-1]
+        cfg = apply_overrides(get_preset("cpu"), seen[-1])  # a later --set wins
+        assert (cfg.infer.stage1_steps, cfg.infer.n_points, cfg.infer.stage2_target_points) == (40, 700, 2500)
+    args = parser.parse_args(["match", str(a), str(b), "--out", str(tmp_path / "m.txt")])
+    with pytest.raises(_Stop):
+        args.func(args)
+    assert not set(FAST_OVERRIDES) & set(seen[-1])  # without --fast: none of them
