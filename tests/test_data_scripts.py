@@ -286,3 +286,32 @@ def test_compare_training_logs_means_each_window_and_term(tmp_path):
     assert s["last_ratio"] == {"total": 1.0, "surf": 2.0} and s["mean_ratio"]["surf"] == 1.5
     assert "| 101-200 | surf | 1 | 2 | 2.000 |" in p.stdout
     assert _run("compare_training_logs.py", str(a), str(tmp_path / "none.jsonl")).returncode == 2
+
+
+@pytest.mark.parametrize("script", ["speed_knobs.sh", "training_speed.sh"])
+def test_every_ifmatch_command_of_the_speed_recipes_parses(script):
+    """Their ifmatch commands with the shell variables filled in and the per-setting arrays left empty."""
+    import re
+    import shlex
+
+    from ifmatch.cli import build_parser
+
+    text = (SCRIPTS / script).read_text().replace("\\\n", " ")
+    values = {"OUT": "results/x", "OW": "data/open_world", "DATA": "data/humans_cpu", "NAME": "default", "M": "base",
+              "split": "test", "P": "48", "SUFFIX": "", "cfg": "default"}
+    parser = build_parser()
+    n = 0
+    for line in (ln.strip() for ln in text.splitlines()):
+        if not line.startswith("ifmatch "):
+            continue
+        line = re.sub(r'"\$\{[A-Z]+\[@\]\}"', "", line)  # "${SETS[@]}", "${R[@]}": empty for the default
+        line = re.sub(r"\$\{?([A-Za-z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
+        argv = shlex.split(line, comments=True)
+        assert not any("$" in a for a in argv), line
+        try:
+            args = parser.parse_args(argv[1:])
+        except SystemExit:
+            pytest.fail(f"{script}: `{line}` does not parse")
+        assert getattr(args, "func", None), argv
+        n += 1
+    assert n >= 1
