@@ -152,6 +152,13 @@ def describe_fit(who: str, fit) -> str:
     if fc:
         line += (f"; facing checked by a second full fit turned 180 deg: kept the "
                  f"{'turned' if fc['kept'] == 'turned' else 'searched'} facing")
+        rule = fc.get("rule")
+        if rule == "unexplained" and len(fc.get("unexplained", ())) == 2:
+            a, b = (100 * float(x) for x in fc["unexplained"])
+            line += f" (points unexplained: {a:.1f}% searched, {b:.1f}% turned)"
+        elif rule == "chamfer" and len(fc.get("file_scores", ())) == 2:
+            a, b = (float(x) for x in fc["file_scores"])
+            line += f" (final Chamfer in file units: {a:.4g} searched, {b:.4g} turned)"
     if q:
         line += (f"; fit quality: chamfer {q['chamfer_rel']:.4f} of the radius, {100 * q['unexplained']:.1f}% of "
                  f"points unexplained" + (f", orientation margin {q['margin']:.2f}" if np.isfinite(q["margin"]) else ""))

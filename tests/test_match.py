@@ -267,3 +267,20 @@ def test_same_input_and_seed_give_the_same_map_in_one_process_and_in_two(files, 
     first, second = (load_map(tmp_path / f"map{i}.txt") for i in range(2))
     np.testing.assert_array_equal(first, second)
     np.testing.assert_array_equal(first, maps[0])
+
+
+def test_describe_fit_names_the_facing_checks_evidence():
+    from types import SimpleNamespace
+
+    from ifmatch.match import describe_fit
+
+    o = {"how": "search", "up_axis": "z", "tilt_deg": 3.0, "yaw_deg": 120.0, "unit": "1 unit = 1 mm",
+         "height": 1750.0, "offset": [1.0, 2.0, 3.0]}
+    q = {"chamfer_rel": 0.04, "unexplained": 0.05, "margin": float("nan")}
+    fc = {"kept": "turned", "file_scores": [12.5, 9.75], "unexplained": [0.3, 0.05], "rule": "unexplained"}
+    line = describe_fit("source", SimpleNamespace(orientation={**o, "facing_check": fc}, quality=q))
+    assert "kept the turned facing (points unexplained: 30.0% searched, 5.0% turned)" in line
+    line = describe_fit("source", SimpleNamespace(orientation={**o, "facing_check": {**fc, "rule": "chamfer"}},
+                                                  quality=q))
+    assert "(final Chamfer in file units: 12.5 searched, 9.75 turned)" in line
+    assert "facing checked" not in describe_fit("target", SimpleNamespace(orientation=o, quality=q))
