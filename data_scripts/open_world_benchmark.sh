@@ -119,6 +119,20 @@ for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud tes
     test_default_shipped_rule_unexplained test_default_shipped_unexpl_partial test_default_shipped_unexpl_noisy_cloud; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
 done
+# the default pipeline with 500 stage-2 steps (chosen on the validation bodies with the orientation given:
+# data_scripts/speed_knobs.sh), on both splits
+sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch,euclidean --set infer.stage2_steps=500 --out $OUT/val_default_shipped_s2x500 --no-progress
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+  --set infer.stage2_steps=500 --out $OUT/test_default_shipped_s2x500
+python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/results.csv \
+  $OUT/test_default_shipped_s2x500/results.csv --labels default,stage2_steps=500 --out $OUT/test_default_shipped_s2x500_vs_default.md
+python data_scripts/compare_runs.py $OUT/val_default_shipped/results.csv $OUT/val_default_shipped_s2x500/results.csv \
+  --labels "default (Chamfer rule),auto rule + stage2_steps=500" --out $OUT/val_default_shipped_s2x500_vs_chamfer_rule.md
+python data_scripts/orientation_decisions.py $OUT/test_default_shipped_s2x500 --transforms $OW/test/bench/transforms.json \
+  --given $OUT/test_canonical_shipped > $OUT/test_default_shipped_s2x500/orientation_cost.md
+python data_scripts/orientation_decisions.py $OUT/val_default_shipped_s2x500 --transforms $OW/val/bench/transforms.json \
+  > $OUT/val_default_shipped_s2x500/orientation.md
 # what the decisions cost: the default pipeline's pairs by their worse decision, against the orientation given
 python data_scripts/orientation_decisions.py $OUT/test_default_shipped_rule_unexplained \
   --transforms $OW/test/bench/transforms.json --given $OUT/test_canonical_shipped \
