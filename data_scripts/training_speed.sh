@@ -27,8 +27,8 @@ for cfg in default "${KNOBS[@]}"; do
 done
 # the whole training, twice (the second with the cheaper step), then each model on the open-world bodies
 FAST=(--set loss.jacobian_points=125 --set data.n_sdr=500)
-for M in base fast; do
-  SETS=(); [ $M = fast ] && SETS=("${FAST[@]}")
+for M in base fast jp125; do
+  SETS=(); [ $M = fast ] && SETS=("${FAST[@]}"); [ $M = jp125 ] && SETS=(--set loss.jacobian_points=125)
   R=(); [ -f $OUT/train_$M/last.pt ] && R=(--resume)
   ifmatch train --preset cpu --data $DATA --out $OUT/train_$M --loss-weights upstream --set train.max_minutes=none \
     "${SETS[@]}" "${R[@]}" --no-progress
@@ -41,7 +41,11 @@ for M in base fast; do
 done
 python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/train_fast/log.jsonl \
   --labels base,fast --window 500 > $OUT/train_fast_vs_base.md
+python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/train_jp125/log.jsonl \
+  --labels base,jacobian_points=125 --window 500 > $OUT/train_jp125_vs_base.md
 for split in val test; do
   python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv $OUT/${split}_canonical_fast/results.csv \
     --labels base,fast --out $OUT/${split}_canonical_fast_vs_base.md
+  python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv $OUT/${split}_canonical_jp125/results.csv \
+    --labels base,jacobian_points=125 --out $OUT/${split}_canonical_jp125_vs_base.md
 done
