@@ -90,18 +90,16 @@ def test_every_ifmatch_command_of_reproduce_cpu_parses():
             assert args.resume, f"reproduce_cpu.sh must resume its trainings: {' '.join(argv)}"
 
 
-def test_every_ifmatch_command_of_the_open_world_recipe_parses():
-    """The open-world recipe's commands with its shell variables filled in (loop variables by one value)."""
+def _recipe_commands_parse(script: str, values: dict[str, str]) -> int:
+    """Parse every ``ifmatch ...`` line of a recipe (continuations joined, a ``[ ... ] ||`` guard and the
+    open-world recipe's ``sharded`` function stripped) with ``$VAR`` / ``${VAR}`` filled from ``values`` and the
+    per-setting arrays (``"${SETS[@]}"``) left empty; fails on a line that does not parse. Returns the count."""
     import re
     import shlex
 
     from ifmatch.cli import build_parser
 
-    text = (SCRIPTS / "open_world_benchmark.sh").read_text().replace("\\\n", " ")
-    values = dict(re.findall(r"^([A-Z]+)=\$?\{?([^}\n]*?)\}?$", text, flags=re.M))
-    values.update({"OUT": "results/open_world", "M": "shipped", "V": "noisy_cloud", "CK": "ifmatch/assets/model_cpu.pt",
-                   "K": "1", "S": "test"})
-    values = {k: v.strip('"') for k, v in values.items()}  # quoted values (EV, CH) are word-split by the shell
+    text = (SCRIPTS / script).read_text().replace("\\\n", " ")
     parser = build_parser()
     n = 0
     for line in (ln.strip() for ln in text.splitlines()):
@@ -111,16 +109,29 @@ def test_every_ifmatch_command_of_the_open_world_recipe_parses():
             line = line[len("sharded "):]
         if not line.startswith("ifmatch "):
             continue
-        line = re.sub(r"\$\{?([A-Z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
+        line = re.sub(r'"\$\{[A-Z]+\[@\]\}"', "", line)  # "${SETS[@]}", "${R[@]}": empty for the default
+        line = re.sub(r"\$\{?([A-Za-z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
         argv = shlex.split(line, comments=True)
         assert not any("$" in a for a in argv), line
         try:
             args = parser.parse_args(argv[1:])
         except SystemExit:
-            pytest.fail(f"open_world_benchmark.sh: `{line}` does not parse")
+            pytest.fail(f"{script}: `{line}` does not parse")
         assert getattr(args, "func", None), argv
         n += 1
-    assert n >= 10
+    return n
+
+
+def test_every_ifmatch_command_of_the_open_world_recipe_parses():
+    """The open-world recipe's commands with its shell variables filled in (loop variables by one value)."""
+    import re
+
+    text = (SCRIPTS / "open_world_benchmark.sh").read_text().replace("\\\n", " ")
+    values = dict(re.findall(r"^([A-Z]+)=\$?\{?([^}\n]*?)\}?$", text, flags=re.M))
+    values.update({"OUT": "results/open_world", "M": "shipped", "V": "noisy_cloud", "CK": "ifmatch/assets/model_cpu.pt",
+                   "K": "1", "S": "test"})
+    values = {k: v.strip('"') for k, v in values.items()}  # quoted values (EV, CH) are word-split by the shell
+    assert _recipe_commands_parse("open_world_benchmark.sh", values) >= 10
 
 
 def test_canonical_frame_benchmark_inverts_each_files_transform(tmp_path):
@@ -291,27 +302,6 @@ def test_compare_training_logs_means_each_window_and_term(tmp_path):
 @pytest.mark.parametrize("script", ["speed_knobs.sh", "training_speed.sh"])
 def test_every_ifmatch_command_of_the_speed_recipes_parses(script):
     """Their ifmatch commands with the shell variables filled in and the per-setting arrays left empty."""
-    import re
-    import shlex
-
-    from ifmatch.cli import build_parser
-
-    text = (SCRIPTS / script).read_text().replace("\\\n", " ")
     values = {"OUT": "results/x", "OW": "data/open_world", "DATA": "data/humans_cpu", "NAME": "default", "M": "base",
               "split": "test", "P": "48", "SUFFIX": "", "cfg": "default"}
-    parser = build_parser()
-    n = 0
-    for line in (ln.strip() for ln in text.splitlines()):
-        if not line.startswith("ifmatch "):
-            continue
-        line = re.sub(r'"\$\{[A-Z]+\[@\]\}"', "", line)  # "${SETS[@]}", "${R[@]}": empty for the default
-        line = re.sub(r"\$\{?([A-Za-z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
-        argv = shlex.split(line, comments=True)
-        assert not any("$" in a for a in argv), line
-        try:
-            args = parser.parse_args(argv[1:])
-        except SystemExit:
-            pytest.fail(f"{script}: `{line}` does not parse")
-        assert getattr(args, "func", None), argv
-        n += 1
-    assert n >= 1
+    assert _recipe_commands_parse(script, values) >= 1

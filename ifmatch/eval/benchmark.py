@@ -576,7 +576,7 @@ def _cli(args: argparse.Namespace) -> int:
     _check_method_names(names)
     plan = _plan_from_args(args)
     check_out_dir(args.out, plan)  # before the checkpoints load and long before the first fit
-    overrides = (list(FAST_OVERRIDES) if getattr(args, "fast", False) else []) + list(args.infer_overrides) \
+    overrides = (list(FAST_OVERRIDES) if args.fast else []) + list(args.infer_overrides) \
         + (["infer.orient=canonical"] if args.canonical else [])
     methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint, overrides,
                                    cache_dir=args.out / "fits")
