@@ -55,7 +55,11 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, default=100, help="steps per window (default 100)")
     ap.add_argument("--terms", default=",".join(TERMS))
     args = ap.parse_args(argv)
-    la, lb = (args.labels.split(",") + ["b"])[:2]
+    labels = [s.strip() for s in args.labels.split(",")]
+    if len(labels) != 2 or not all(labels):
+        print("compare_training_logs: --labels needs two names, e.g. --labels base,fast", file=sys.stderr)
+        return 2
+    la, lb = labels
     terms = tuple(t for t in args.terms.split(",") if t)
     if args.window < 1:
         print("compare_training_logs: --window must be >= 1", file=sys.stderr)

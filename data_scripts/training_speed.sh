@@ -25,10 +25,19 @@ for cfg in default "${KNOBS[@]}"; do
   [ "$cfg" = default ] || python data_scripts/compare_training_logs.py $OUT/curve_default/log.jsonl \
     $OUT/curve_$NAME/log.jsonl --labels default,"$cfg" --window 100 > $OUT/curve_${NAME}_vs_default.md
 done
-# the whole training, twice (the second with the cheaper step), then each model on the open-world bodies
+# the whole training (base), with the cheaper steps (fast, jp125), under another training seed (base_s1: how far
+# two trainings of one recipe land apart) and with the Jacobian subset's saved time spent on more steps
+# (jp125_5400: 5,400 steps at 0.70x the step = the base's 3,780 steps' CPU time), then each model on the
+# open-world bodies
 FAST=(--set loss.jacobian_points=125 --set data.n_sdr=500)
-for M in base fast jp125; do
-  SETS=(); [ $M = fast ] && SETS=("${FAST[@]}"); [ $M = jp125 ] && SETS=(--set loss.jacobian_points=125)
+for M in base fast jp125 base_s1 jp125_5400; do
+  case $M in
+    base) SETS=() ;;
+    fast) SETS=("${FAST[@]}") ;;
+    jp125) SETS=(--set loss.jacobian_points=125) ;;
+    base_s1) SETS=(--set train.seed=1) ;;
+    jp125_5400) SETS=(--set loss.jacobian_points=125 --set train.max_steps=5400) ;;
+  esac
   R=(); [ -f $OUT/train_$M/last.pt ] && R=(--resume)
   ifmatch train --preset cpu --data $DATA --out $OUT/train_$M --loss-weights upstream --set train.max_minutes=none \
     "${SETS[@]}" "${R[@]}" --no-progress
@@ -43,9 +52,11 @@ python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/trai
   --labels base,fast --window 500 > $OUT/train_fast_vs_base.md
 python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/train_jp125/log.jsonl \
   --labels base,jacobian_points=125 --window 500 > $OUT/train_jp125_vs_base.md
+python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/train_base_s1/log.jsonl \
+  --labels base,seed-1 --window 500 > $OUT/train_base_s1_vs_base.md
 for split in val test; do
-  python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv $OUT/${split}_canonical_fast/results.csv \
-    --labels base,fast --out $OUT/${split}_canonical_fast_vs_base.md
-  python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv $OUT/${split}_canonical_jp125/results.csv \
-    --labels base,jacobian_points=125 --out $OUT/${split}_canonical_jp125_vs_base.md
+  for M in fast jp125 base_s1 jp125_5400; do
+    python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv $OUT/${split}_canonical_$M/results.csv \
+      --labels base,$M --out $OUT/${split}_canonical_${M}_vs_base.md
+  done
 done

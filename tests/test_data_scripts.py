@@ -297,6 +297,8 @@ def test_compare_training_logs_means_each_window_and_term(tmp_path):
     assert s["last_ratio"] == {"total": 1.0, "surf": 2.0} and s["mean_ratio"]["surf"] == 1.5
     assert "| 101-200 | surf | 1 | 2 | 2.000 |" in p.stdout
     assert _run("compare_training_logs.py", str(a), str(tmp_path / "none.jsonl")).returncode == 2
+    one = _run("compare_training_logs.py", str(a), str(b), "--labels", "base")  # one name: refused, not filled in
+    assert one.returncode == 2 and "two names" in one.stderr
 
 
 @pytest.mark.parametrize("script", ["speed_knobs.sh", "training_speed.sh"])
