@@ -297,6 +297,14 @@ class InferConfig:
     # successive halving of the starts: every start runs this many stage-1 steps, only the one with the lowest
     # Chamfer (final_score) goes on with the rest of stage 1 and stage 2; 0 = every start is fitted in full
     race_steps: int = 0
+    # field refinement (not in the paper, which moves the latent only): after stage 2 and every decision (start,
+    # facing), the kept fit's predicted DeFieldNet weights themselves take refine_steps Adam steps (lr
+    # refine_lr) on stage 2's Chamfer plus refine_weight x losses.field_change_penalty (how far the field moved
+    # from the latent's own, on refine_points template volume points); 0 = off (the paper)
+    refine_steps: int = 0
+    refine_lr: float = 3e-4
+    refine_weight: float = 1e-2
+    refine_points: int = 500
     # template surface points per training latent when ranking them for retrieval
     retrieval_points: int = 1000
     # grid search over yaw angles (about +Y) for inputs that are not aligned, and how many angles
@@ -355,7 +363,7 @@ class InferConfig:
     quality_max_chamfer: float = 0.08
 
     def __post_init__(self) -> None:
-        _check_positive("infer", self, ("stage1_lr", "stage2_lr", "n_points", "max_target_points", "n_restarts",
+        _check_positive("infer", self, ("stage1_lr", "stage2_lr", "refine_lr", "refine_points", "n_points", "max_target_points", "n_restarts",
                                         "retrieval_points", "n_rotations", "time_budget_s", "outlier_threshold",
                                         "orient_yaws", "orient_latents", "orient_refine",
                                         "quality_max_unexplained", "quality_max_chamfer"))
@@ -365,7 +373,8 @@ class InferConfig:
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",
-                                        "race_steps", "stage2_target_points", "dense_template_subdiv", "seed"),
+                                        "race_steps", "stage2_target_points", "dense_template_subdiv", "seed",
+                                        "refine_steps", "refine_weight"),
                         allow_zero=True)
         if not 0.0 <= self.chamfer_trim < 1.0:
             raise InputError(f"infer.chamfer_trim must be in [0, 1), got {self.chamfer_trim!r}")
@@ -656,7 +665,9 @@ FAST_OVERRIDES: tuple[str, ...] = ("infer.stage1_steps=40", "infer.n_points=500"
 
 #: settings added after configs were hashed (checkpoints, study folders, finished runs): at these values they
 #: are left out of :func:`config_hash`, so that the hashes of configs from before them stay as they were
-HASH_NEUTRAL: dict[tuple[str, str], Any] = {("loss", "jacobian_points"): 0, ("infer", "seed"): 0}
+HASH_NEUTRAL: dict[tuple[str, str], Any] = {("loss", "jacobian_points"): 0, ("infer", "seed"): 0,
+                                             ("infer", "refine_steps"): 0, ("infer", "refine_lr"): 3e-4,
+                                             ("infer", "refine_weight"): 1e-2, ("infer", "refine_points"): 500}
 
 
 def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:

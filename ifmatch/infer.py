@@ -46,7 +46,7 @@ from .data.cache import atomic_save_npz
 from .data.io import Normalisation, Shape, normalise
 from .data.sampling import preprocess_mesh
 from .errors import InputError
-from .nets import set_test_time_dropout
+from .nets import LayerParams, set_test_time_dropout
 
 log = logging.getLogger(__name__)
 ORIENT_STREAM = 0x0417  # the orientation search draws from its own stream: the fit's own stream is untouched
@@ -115,7 +115,8 @@ def inference_config(cfg, overrides: Sequence[str] = ()):
 # ----------------------------------------------------------------------------------------------------------
 #: Inference settings added after fits were first cached, and the value at which each behaves as before it
 #: existed: left out of a fit's cache key at that value (so that those fits are found again).
-KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer", "seed": 0}
+KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer", "seed": 0,
+                        "refine_steps": 0, "refine_lr": 3e-4, "refine_weight": 1e-2, "refine_points": 500}
 
 
 class EarlyStop:
@@ -344,7 +345,10 @@ class Fitter:
         n = min(self.cfg.infer.n_points, len(self.t_surface))
         return self.t_surface[rng.choice(len(self.t_surface), n, replace=False)]
 
-    def _deform(self, z: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    def _deform(self, z: torch.Tensor, pts: torch.Tensor, refined: LayerParams | None = None) -> torch.Tensor:
+        """Template points deformed by the field of latent ``z``, or by refined DeFieldNet weights ``refined``."""
+        if refined is not None:
+            return pts + self.model.displacement_with(refined, pts[None])[0]
         return self.model.deform(z[None], pts[None])[0]
 
     def _target(self, inp: FitInput, rotation: np.ndarray, at_most: int = 0) -> losses.ChamferTarget:
@@ -514,17 +518,57 @@ class Fitter:
                 break
         return stop.best_z, hist
 
+    def refine_field(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray
+                     ) -> tuple[LayerParams | None, list[float]]:
+        """Step 3b, field refinement (``infer.refine_steps`` > 0; not in the paper, which moves the latent only).
+
+        The DeFieldNet weights that latent ``z`` predicts become free: Adam (``refine_lr``) on stage 2's
+        Chamfer plus ``refine_weight`` x :func:`ifmatch.losses.field_change_penalty` against the latent's own
+        field on ``refine_points`` template volume points. Returns the refined weights (None when off) and the
+        Chamfer of every step. The hypernetworks and the latent stay as they are.
+        """
+        I = self.cfg.infer
+        if I.refine_steps <= 0:
+            return None, []
+        m = self.model
+        if m.defnet.drop.active:
+            raise InputError("infer.refine_steps needs the DeFieldNet without dropout (model.test_time_dropout=false)")
+        with torch.no_grad():
+            field0 = [(W.detach(), b.detach()) for W, b in m.deform_params(z.detach()[None])]
+            vol = self.t_volume[torch.as_tensor(inp.rng.integers(0, len(self.t_volume), I.refine_points))][None]
+            d0, j0 = m.displacement_jacobian_with(field0, vol)
+        free = [(W.clone().requires_grad_(True), b.clone().requires_grad_(True)) for W, b in field0]
+        leaves = [t for layer in free for t in layer]
+        opts = [LatentAdam(t, I.refine_lr) for t in leaves]  # Adam per tensor, as torch.optim.Adam
+        target = self._target(inp, rotation, I.stage2_target_points)
+        tpl = self._chamfer_points(inp.rng)
+        hist: list[float] = []
+        for it in range(I.refine_steps):
+            if self._cut(inp, f"the field refinement at step {it} of {I.refine_steps}"):
+                break
+            a, b = target(self._deform(z, tpl, free))
+            d, j = m.displacement_jacobian_with(free, vol)
+            total = a + b + I.refine_weight * losses.field_change_penalty(d, j, d0, j0)
+            for opt, g in zip(opts, torch.autograd.grad(total, leaves)):
+                opt.step(g)
+            hist.append(float(a.detach() + b.detach()))
+        return [(W.detach(), b.detach()) for W, b in free], hist
+
     @torch.no_grad()
-    def final_score(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray) -> float:
-        """Step 4: symmetric Chamfer (Eq. 10) of the fitted template to the input (how starts are compared)."""
+    def final_score(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray,
+                    refined: LayerParams | None = None) -> float:
+        """Step 4: symmetric Chamfer (Eq. 10) of the fitted template to the input (how starts are compared);
+        ``refined``: DeFieldNet weights from :meth:`refine_field` instead of the latent's."""
         target = self._target(inp, rotation)
-        a, b = target(self._deform(z, self._chamfer_points(inp.rng)))
+        a, b = target(self._deform(z, self._chamfer_points(inp.rng), refined))
         return float(a + b)
 
     @torch.no_grad()
-    def template_in_input_frame(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray) -> np.ndarray:
-        """(T, 3) the dense template deformed by latent ``z``, in the input's original frame."""
-        dense = self._deform(z, self.dense).numpy().astype(np.float64)
+    def template_in_input_frame(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray,
+                                refined: LayerParams | None = None) -> np.ndarray:
+        """(T, 3) the dense template deformed by latent ``z`` (or by refined weights ``refined``), in the input's
+        original frame."""
+        dense = self._deform(z, self.dense, refined).numpy().astype(np.float64)
         return inp.normalisation.invert(dense @ rotation)
 
     # -- public --------------------------------------------------------------------------------------------
@@ -578,13 +622,21 @@ class Fitter:
             facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores,
                       "unexplained": unexplained, "rule": rule}
         inp, R = best.inp, best.rotation
+        score, history, timings = best.score, best.history, best.timings
+        refined = None
+        if self.cfg.infer.refine_steps > 0:  # after every decision, so that starts and facings compare as before
+            t3 = time.perf_counter()
+            refined, h3 = self.refine_field(inp, best.latent, R)
+            score = self.final_score(inp, best.latent, R, refined)
+            timings, history = {**timings, "refine": time.perf_counter() - t3}, {**history, "refine": h3}
+            tpl = None
         if tpl is None:
-            tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template
-        extra = self._orientation_and_quality(inp, best.decision, R, tpl, best.score)
+            tpl = self.template_in_input_frame(inp, best.latent, R, refined)  # only the kept fit's dense template
+        extra = self._orientation_and_quality(inp, best.decision, R, tpl, score)
         if facing is not None:
             extra["orientation"]["facing_check"] = facing
         res = FitResult(latent=best.latent, rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
-                        history=best.history, timings=best.timings, score=best.score, start=best.start,
+                        history=history, timings=timings, score=score, start=best.start,
                         n_starts=best.n_starts, **extra)
         self.cache.put(key, res)
         return res

@@ -284,6 +284,35 @@ def volume_loss(j_disp: torch.Tensor, form: str = "deformation") -> torch.Tensor
     return (det3(m) - 1.0).abs().mean()
 
 
+def field_change_penalty(disp: torch.Tensor, j_disp: torch.Tensor, disp0: torch.Tensor, j_disp0: torch.Tensor,
+                         disp_weight: float = 100.0) -> torch.Tensor:
+    """How far a refined deformation field moved from a reference field (ours, not the paper's).
+
+    ``mean ||grad D - grad D0||_F^2 + disp_weight * mean ||D - D0||^2`` over template points: the penalty of the
+    field refinement (``infer.refine_steps``), which lets the predicted DeFieldNet weights move to fit an input
+    better while keeping the field close to the one its latent predicted; the Jacobian part resists local
+    stretching and shearing (the tangential sliding a Chamfer term cannot see), the displacement part drift.
+
+    Parameters
+    ----------
+    disp, disp0 : (B, N, 3) float tensors
+        The refined and the reference displacement ``D(t)`` at the same template points.
+    j_disp, j_disp0 : (B, N, 3, 3) float tensors
+        Their Jacobians (``model.displacement_jacobian_with``).
+    disp_weight : float
+        Weight of the displacement part (the Jacobian part has weight 1).
+
+    Returns
+    -------
+    () float tensor, zero when the fields agree.
+    """
+    if disp.shape != disp0.shape or j_disp.shape != j_disp0.shape or j_disp.shape[-2:] != (3, 3) \
+            or disp.shape[-1] != 3 or disp.shape[:-1] != j_disp.shape[:-2]:
+        raise InputError(f"field_change_penalty: shapes {tuple(disp.shape)}, {tuple(j_disp.shape)}, "
+                         f"{tuple(disp0.shape)}, {tuple(j_disp0.shape)} do not match (B, N, 3) / (B, N, 3, 3)")
+    return (j_disp - j_disp0).pow(2).sum((-1, -2)).mean() + disp_weight * (disp - disp0).pow(2).sum(-1).mean()
+
+
 def latent_loss(z: torch.Tensor) -> torch.Tensor:
     """Latent prior: mean over shapes of ``|z|^2`` (DeepSDF's zero-mean Gaussian prior on the codes).
 

@@ -295,6 +295,52 @@ def test_infer_seed_shifts_every_fits_seed(loaded, test_meshes):
         make_fitter(loaded, "infer.seed=-1")
 
 
+def test_field_refinement_lowers_the_chamfer_of_the_kept_fit_only_when_asked(loaded, test_meshes):
+    small = ("infer.n_restarts=1", "infer.stage1_steps=3", "infer.stage2_steps=3", "infer.orient=canonical")
+    shape = test_meshes[0]
+    base = make_fitter(loaded, *small)
+    off = base.fit(shape, use_cache=False)
+    assert "refine" not in off.history and "refine" not in off.timings
+    # off (0 steps, and the refinement's other settings at their defaults) keeps the keys of older fits
+    assert make_fitter(loaded, *small, "infer.refine_steps=0", "infer.refine_lr=3e-4").cache_key(shape) \
+        == base.cache_key(shape)
+    on = make_fitter(loaded, *small, "infer.refine_steps=30", "infer.refine_lr=1e-3")
+    assert on.cache_key(shape) != base.cache_key(shape)
+    res = on.fit(shape, use_cache=False)
+    h = res.history["refine"]
+    assert len(h) == 30 and min(h[-5:]) < h[0] and res.timings["refine"] > 0
+    # the decisions before it are those of the fit without it: same start, same latent
+    np.testing.assert_array_equal(res.latent.numpy(), off.latent.numpy())
+    assert res.score < off.score  # the final Chamfer of the refined template
+    assert chamfer(res.template_deformed, shape.vertices) < chamfer(off.template_deformed, shape.vertices)
+    # a huge penalty weight keeps the latent's own field
+    stiff = make_fitter(loaded, *small, "infer.refine_steps=5", "infer.refine_weight=1e9").fit(shape, use_cache=False)
+    assert np.abs(stiff.template_deformed - off.template_deformed).max() < 0.02 * np.ptp(shape.vertices)
+    for bad in ("infer.refine_steps=-1", "infer.refine_lr=0", "infer.refine_weight=-1", "infer.refine_points=0"):
+        with pytest.raises(InputError, match="refine"):
+            make_fitter(loaded, bad)
+
+
+def test_refine_field_moves_the_latents_field_a_little_per_step_and_refuses_dropout(loaded, test_meshes,
+                                                                                   monkeypatch):
+    f = make_fitter(loaded, "infer.refine_steps=1")
+    inp = f.prepare(test_meshes[0], 0)
+    z = f.retrieve_starts(inp)[0].latent
+    R = np.eye(3)
+    refined, hist = f.refine_field(inp, z, R)
+    assert len(hist) == 1 and len(refined) == len(f.model.deform_params(z[None]))
+    tpl = f.t_surface[:50]
+    with torch.no_grad():  # one Adam step moves every weight by about the learning rate at most
+        moved = (f._deform(z, tpl, refined) - f._deform(z, tpl)).abs().max()
+    assert 0 < float(moved) < 0.05
+    assert make_fitter(loaded).refine_field(inp, z, R) == (None, [])
+    from ifmatch.nets import Dropout
+
+    monkeypatch.setattr(f.model.defnet, "drop", Dropout(0.2, always=True))  # test-time dropout on DeFieldNet
+    with pytest.raises(InputError, match="dropout"):
+        f.refine_field(inp, z, R)
+
+
 # ----------------------------------------------------------------------------------------------------------
 # rotations
 # ----------------------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from torch.func import jacrev, vmap
 
 from ifmatch.errors import InputError
 from ifmatch.config import LossConfig, loss_preset
+from ifmatch import losses
 from ifmatch.losses import (
     MAP_TERMS,
     SDF_TERMS,
@@ -365,3 +366,15 @@ def test_sdf_batch_mesh_and_cloud():
     assert t["sdf_normal"].item() == 0.0 and t["sdf_eikonal"].item() == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(InputError, match="volume"):
         sdf_batch(np.random.default_rng(0), sp, 3, n_volume=2)
+
+
+def test_field_change_penalty_is_zero_for_the_same_field_and_weighs_its_two_parts():
+    g = torch.Generator().manual_seed(0)
+    d, j = torch.randn(2, 5, 3, generator=g), torch.randn(2, 5, 3, 3, generator=g)
+    assert float(losses.field_change_penalty(d, j, d, j)) == 0.0
+    dj = torch.zeros_like(j); dj[..., 0, 1] = 2.0  # every point's Jacobian changes by 2 in one entry
+    dd = torch.zeros_like(d); dd[..., 2] = 0.5  # every displacement by 0.5 in z
+    assert float(losses.field_change_penalty(d + dd, j, d, j, disp_weight=10.0)) == pytest.approx(10 * 0.25)
+    assert float(losses.field_change_penalty(d, j + dj, d, j, disp_weight=10.0)) == pytest.approx(4.0)
+    with pytest.raises(InputError):
+        losses.field_change_penalty(d, j, d[:, :4], j)
