@@ -622,19 +622,20 @@ class Fitter:
             facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores,
                       "unexplained": unexplained, "rule": rule}
         inp, R = best.inp, best.rotation
+        if tpl is None:
+            tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template
+        # the fit-quality figure and its warning judge the latent's own fit (what they were calibrated on)
+        extra = self._orientation_and_quality(inp, best.decision, R, tpl, best.score)
+        if facing is not None:
+            extra["orientation"]["facing_check"] = facing
         score, history, timings = best.score, best.history, best.timings
-        refined = None
         if self.cfg.infer.refine_steps > 0:  # after every decision, so that starts and facings compare as before
             t3 = time.perf_counter()
             refined, h3 = self.refine_field(inp, best.latent, R)
             score = self.final_score(inp, best.latent, R, refined)
+            tpl = self.template_in_input_frame(inp, best.latent, R, refined)
             timings, history = {**timings, "refine": time.perf_counter() - t3}, {**history, "refine": h3}
-            tpl = None
-        if tpl is None:
-            tpl = self.template_in_input_frame(inp, best.latent, R, refined)  # only the kept fit's dense template
-        extra = self._orientation_and_quality(inp, best.decision, R, tpl, score)
-        if facing is not None:
-            extra["orientation"]["facing_check"] = facing
+            extra["quality"]["refined_score"], extra["quality"]["latent_score"] = score, best.score
         res = FitResult(latent=best.latent, rotation=R, normalisation=inp.normalisation, template_deformed=tpl,
                         history=history, timings=timings, score=score, start=best.start,
                         n_starts=best.n_starts, **extra)

@@ -312,6 +312,11 @@ def test_field_refinement_lowers_the_chamfer_of_the_kept_fit_only_when_asked(loa
     # the decisions before it are those of the fit without it: same start, same latent
     np.testing.assert_array_equal(res.latent.numpy(), off.latent.numpy())
     assert res.score < off.score  # the final Chamfer of the refined template
+    # the quality figure and its warning stay those of the latent's own fit (their calibration), both scores beside
+    assert res.quality["latent_score"] == off.score and res.quality["refined_score"] == res.score
+    assert {k: off.quality[k] for k in off.quality} == {k: res.quality[k] for k in off.quality}
+    from ifmatch.match import describe_fit
+    assert "before the field refinement" in describe_fit("a", res) and "refinement" not in describe_fit("a", off)
     assert chamfer(res.template_deformed, shape.vertices) < chamfer(off.template_deformed, shape.vertices)
     # a huge penalty weight keeps the latent's own field
     stiff = make_fitter(loaded, *small, "infer.refine_steps=5", "infer.refine_weight=1e9").fit(shape, use_cache=False)
