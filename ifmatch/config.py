@@ -302,8 +302,8 @@ class InferConfig:
     # refine_lr) on stage 2's Chamfer plus refine_weight x losses.field_change_penalty (how far the field moved
     # from the latent's own, on refine_points template volume points); 0 = off (the paper)
     refine_steps: int = 0
-    refine_lr: float = 3e-4
-    refine_weight: float = 1e-2
+    refine_lr: float = 1e-4
+    refine_weight: float = 1e-3
     refine_points: int = 500
     # template surface points per training latent when ranking them for retrieval
     retrieval_points: int = 1000
@@ -666,8 +666,8 @@ FAST_OVERRIDES: tuple[str, ...] = ("infer.stage1_steps=40", "infer.n_points=500"
 #: settings added after configs were hashed (checkpoints, study folders, finished runs): at these values they
 #: are left out of :func:`config_hash`, so that the hashes of configs from before them stay as they were
 HASH_NEUTRAL: dict[tuple[str, str], Any] = {("loss", "jacobian_points"): 0, ("infer", "seed"): 0,
-                                             ("infer", "refine_steps"): 0, ("infer", "refine_lr"): 3e-4,
-                                             ("infer", "refine_weight"): 1e-2, ("infer", "refine_points"): 500}
+                                             ("infer", "refine_steps"): 0, ("infer", "refine_lr"): 1e-4,
+                                             ("infer", "refine_weight"): 1e-3, ("infer", "refine_points"): 500}
 
 
 def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:

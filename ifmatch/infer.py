@@ -116,7 +116,7 @@ def inference_config(cfg, overrides: Sequence[str] = ()):
 #: Inference settings added after fits were first cached, and the value at which each behaves as before it
 #: existed: left out of a fit's cache key at that value (so that those fits are found again).
 KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer", "seed": 0,
-                        "refine_steps": 0, "refine_lr": 3e-4, "refine_weight": 1e-2, "refine_points": 500}
+                        "refine_steps": 0, "refine_lr": 1e-4, "refine_weight": 1e-3, "refine_points": 500}
 
 
 class EarlyStop:

@@ -302,7 +302,7 @@ def test_field_refinement_lowers_the_chamfer_of_the_kept_fit_only_when_asked(loa
     off = base.fit(shape, use_cache=False)
     assert "refine" not in off.history and "refine" not in off.timings
     # off (0 steps, and the refinement's other settings at their defaults) keeps the keys of older fits
-    assert make_fitter(loaded, *small, "infer.refine_steps=0", "infer.refine_lr=3e-4").cache_key(shape) \
+    assert make_fitter(loaded, *small, "infer.refine_steps=0", "infer.refine_lr=1e-4").cache_key(shape) \
         == base.cache_key(shape)
     on = make_fitter(loaded, *small, "infer.refine_steps=30", "infer.refine_lr=1e-3")
     assert on.cache_key(shape) != base.cache_key(shape)
