@@ -140,3 +140,27 @@ python data_scripts/orientation_decisions.py $OUT/test_default_shipped_rule_unex
 for R in val_search_wide val_default_wide_noisy_cloud val_default_shipped val_default_shipped_noisy_cloud; do
   python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/val/bench/transforms.json > $OUT/$R/orientation.md
 done
+# the field refinement (infer.refine_steps; not in the paper): its weight chosen on the first 6 validation pairs
+# (orientation given), then all 24 validation pairs, the 48 test pairs, and the default pipeline on the test files
+awk -F, 'NR > 1 && NR <= 7 {print $4, $5}' $OUT/val_canonical_shipped/results.csv > $OUT/val_first6_pairs.txt
+for W in 1e-2 1e-3 1e-4; do
+  LR=1e-4; [ $W = 1e-2 ] && LR=3e-4
+  ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs $OUT/val_first6_pairs.txt \
+    --eval-points 1000 --variants remeshed --methods ifmatch --canonical --set infer.refine_steps=100 \
+    --set infer.refine_lr=$LR --set infer.refine_weight=$W --out $OUT/val6_refine_w$W --no-progress
+done
+ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch --canonical --set infer.refine_steps=100 --out $OUT/val_canonical_refine100 --no-progress
+ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean $EV --methods ifmatch --canonical \
+  --set infer.refine_steps=100 --out $OUT/test_canonical_refine100
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+  --set infer.refine_steps=100 --out $OUT/test_default_shipped_refine100
+for S in val test; do
+  python data_scripts/compare_runs.py $OUT/${S}_canonical_shipped/results.csv $OUT/${S}_canonical_refine100/results.csv \
+    --labels default,refine_steps=100 --out $OUT/${S}_canonical_refine100_vs_default.md
+done
+python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/results.csv \
+  $OUT/test_default_shipped_refine100/results.csv --labels default,refine_steps=100 \
+  --out $OUT/test_default_shipped_refine100_vs_default.md
+python data_scripts/orientation_decisions.py $OUT/test_default_shipped_refine100 --transforms $OW/test/bench/transforms.json \
+  --given $OUT/test_canonical_shipped > $OUT/test_default_shipped_refine100/orientation_cost.md

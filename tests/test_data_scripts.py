@@ -122,14 +122,18 @@ def _recipe_commands_parse(script: str, values: dict[str, str]) -> int:
     return n
 
 
-def test_every_ifmatch_command_of_the_open_world_recipe_parses():
+def test_every_ifmatch_command_of_the_open_world_recipe_parses(tmp_path, monkeypatch):
     """The open-world recipe's commands with its shell variables filled in (loop variables by one value)."""
     import re
+
+    monkeypatch.chdir(tmp_path)  # the pairs file the recipe writes before the commands that read it
+    (tmp_path / "results" / "open_world").mkdir(parents=True)
+    (tmp_path / "results" / "open_world" / "val_first6_pairs.txt").write_text("owval_000 owval_001\n")
 
     text = (SCRIPTS / "open_world_benchmark.sh").read_text().replace("\\\n", " ")
     values = dict(re.findall(r"^([A-Z]+)=\$?\{?([^}\n]*?)\}?$", text, flags=re.M))
     values.update({"OUT": "results/open_world", "M": "shipped", "V": "noisy_cloud", "CK": "ifmatch/assets/model_cpu.pt",
-                   "K": "1", "S": "test"})
+                   "K": "1", "S": "test", "W": "1e-3", "LR": "1e-4"})
     values = {k: v.strip('"') for k, v in values.items()}  # quoted values (EV, CH) are word-split by the shell
     assert _recipe_commands_parse("open_world_benchmark.sh", values) >= 10
 
