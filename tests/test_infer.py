@@ -326,8 +326,7 @@ def test_field_refinement_lowers_the_chamfer_of_the_kept_fit_only_when_asked(loa
             make_fitter(loaded, bad)
 
 
-def test_refine_field_moves_the_latents_field_a_little_per_step_and_refuses_dropout(loaded, test_meshes,
-                                                                                   monkeypatch):
+def test_refine_field_moves_the_latents_field_a_little_per_step_and_refuses_dropout(loaded, test_meshes):
     f = make_fitter(loaded, "infer.refine_steps=1")
     inp = f.prepare(test_meshes[0], 0)
     z = f.retrieve_starts(inp)[0].latent
@@ -341,9 +340,13 @@ def test_refine_field_moves_the_latents_field_a_little_per_step_and_refuses_drop
     assert make_fitter(loaded).refine_field(inp, z, R) == (None, [])
     from ifmatch.nets import Dropout
 
-    monkeypatch.setattr(f.model.defnet, "drop", Dropout(0.2, always=True))  # test-time dropout on DeFieldNet
-    with pytest.raises(InputError, match="dropout"):
-        f.refine_field(inp, z, R)
+    defnet, kept = f.model.defnet, f.model.defnet.drop
+    defnet.drop = Dropout(0.2, always=True)  # test-time dropout on DeFieldNet (the model is the module's: restored)
+    try:
+        with pytest.raises(InputError, match="dropout"):
+            f.refine_field(inp, z, R)
+    finally:
+        defnet.drop = kept
 
 
 # ----------------------------------------------------------------------------------------------------------
