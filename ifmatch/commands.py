@@ -19,7 +19,8 @@ from pathlib import Path
 
 from . import train as training
 from .checkpoint import parse_device, read_checkpoint
-from .config import FAST_OVERRIDES, LOSS_WEIGHTS, ORIENT_AXES, apply_overrides, get_preset, loss_preset
+from .config import (FAST_OVERRIDES, LOSS_WEIGHTS, ORIENT_AXES, REFINE_OVERRIDES, apply_overrides, flag_overrides,
+                     get_preset, loss_preset)
 from .cli import nonnegative_int, positive_int
 from .data.io import check_out_not_input, load_shape, save_map
 from .match import Matcher, describe_fit, fit_warning
@@ -129,6 +130,9 @@ def _add_match(sub) -> None:
     p.add_argument("--fast", action="store_true",
                    help="about half the fitting time at the held-out accuracy within noise: "
                    + " ".join(FAST_OVERRIDES) + " (--set applies after it)")
+    p.add_argument("--refine", action="store_true",
+                   help="the field refinement after the latent fit (not in the paper): better maps of complete "
+                   "scans in poses training never saw, about 4 s more per shape: " + " ".join(REFINE_OVERRIDES))
     p.set_defaults(func=_cli_match)
 
 
@@ -149,9 +153,9 @@ def _cli_match(args: argparse.Namespace) -> int:
         check_out_not_input(args.render, args.source, args.target, args.out, option="--render")
     src = load_shape(args.source)
     tgt = load_shape(args.target)
-    fast = list(FAST_OVERRIDES) if args.fast else []
+    flags = flag_overrides(args.fast, args.refine)
     matcher = Matcher(args.checkpoint,
-                      overrides=fast + list(args.overrides) + orient_overrides(args.up, args.yaw, args.canonical))
+                      overrides=flags + list(args.overrides) + orient_overrides(args.up, args.yaw, args.canonical))
     res, t = matcher.match(src, tgt, seed=args.seed)
     for who, shape in (("source", src), ("target", tgt)):
         fit = matcher.fit(shape, seed=args.seed)  # cached: the fit the map came from

@@ -662,6 +662,16 @@ def from_dict(d: dict[str, Any]) -> Config:
 FAST_OVERRIDES: tuple[str, ...] = ("infer.stage1_steps=40", "infer.n_points=500",
                                    "infer.stage2_target_points=2500")
 
+#: ``--refine`` of ``ifmatch match`` / ``ifmatch evaluate``: the field refinement (``infer.refine_steps``; not in
+#: the paper, so not the default). On the open-world bodies with the orientation given: -1.41 (validation) and
+#: -1.16 (test) mean geodesic error x 100 for about 4 more seconds per fit (README, "Results: the open world").
+REFINE_OVERRIDES: tuple[str, ...] = ("infer.refine_steps=100",)
+
+
+def flag_overrides(fast: bool = False, refine: bool = False) -> list[str]:
+    """The ``--set``'s that ``--fast`` and ``--refine`` stand for, in that order (any ``--set`` applies after)."""
+    return (list(FAST_OVERRIDES) if fast else []) + (list(REFINE_OVERRIDES) if refine else [])
+
 
 #: settings added after configs were hashed (checkpoints, study folders, finished runs): at these values they
 #: are left out of :func:`config_hash`, so that the hashes of configs from before them stay as they were

@@ -71,3 +71,19 @@ def test_fast_applies_its_settings_before_set(tmp_path, monkeypatch):
     with pytest.raises(_Stop):
         args.func(args)
     assert not set(FAST_OVERRIDES) & set(seen[-1])  # without --fast: none of them
+    # --refine: the field refinement's settings, after --fast's and before --set's
+    from ifmatch.config import REFINE_OVERRIDES
+
+    for cmd in (["match", str(a), str(b), "--out", str(tmp_path / "m.txt")],
+                ["evaluate", "--benchmark", str(tmp_path), "--out", str(tmp_path / "r")]):
+        args = parser.parse_args(cmd + ["--fast", "--refine", "--set", "infer.refine_steps=7"])
+        with pytest.raises(_Stop):
+            args.func(args)
+        n = len(FAST_OVERRIDES)
+        assert seen[-1][:n + len(REFINE_OVERRIDES)] == list(FAST_OVERRIDES) + list(REFINE_OVERRIDES)
+        assert apply_overrides(get_preset("cpu"), seen[-1]).infer.refine_steps == 7
+        args = parser.parse_args(cmd)
+        with pytest.raises(_Stop):
+            args.func(args)
+        assert apply_overrides(get_preset("cpu"), seen[-1]).infer.refine_steps == 0
+    assert apply_overrides(get_preset("cpu"), list(REFINE_OVERRIDES)).infer.refine_steps > 0

@@ -71,7 +71,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..config import FAST_OVERRIDES
+from ..config import REFINE_OVERRIDES, flag_overrides
 from ..errors import InputError
 from .dataset_plan import DATASET_CHOICES, plan_dataset
 from .geodesics import GeodesicDistances
@@ -576,7 +576,7 @@ def _cli(args: argparse.Namespace) -> int:
     _check_method_names(names)
     plan = _plan_from_args(args)
     check_out_dir(args.out, plan)  # before the checkpoints load and long before the first fit
-    overrides = (list(FAST_OVERRIDES) if args.fast else []) + list(args.infer_overrides) \
+    overrides = flag_overrides(args.fast, args.refine) + list(args.infer_overrides) \
         + (["infer.orient=canonical"] if args.canonical else [])
     methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint, overrides,
                                    cache_dir=args.out / "fits")
@@ -690,6 +690,9 @@ def add_cli(subparsers: Any) -> None:
     p.add_argument("--fast", action="store_true",
                    help="the learned matchers fit in about half the time (ifmatch.config.FAST_OVERRIDES; "
                    "--set applies after it)")
+    p.add_argument("--refine", action="store_true",
+                   help="the learned matchers refine each fit's field after the latent (not in the paper; "
+                   + " ".join(REFINE_OVERRIDES) + "; --set applies after it)")
     p.add_argument("--fresh", action="store_true",
                    help="recompute every pair even if OUT/pairs holds it from an earlier run (fits in OUT/fits "
                    "are still reused: their cache key covers the checkpoint and config)")
