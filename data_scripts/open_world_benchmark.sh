@@ -151,14 +151,36 @@ for W in 1e-2 1e-3 1e-4; do
 done
 ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch --canonical --set infer.refine_steps=100 --out $OUT/val_canonical_refine100 --no-progress
+ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch --canonical --set infer.refine_steps=200 --out $OUT/val_canonical_refine200 --no-progress
 ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean $EV --methods ifmatch --canonical \
   --set infer.refine_steps=100 --out $OUT/test_canonical_refine100
 sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
   --set infer.refine_steps=100 --out $OUT/test_default_shipped_refine100
+for W in 1e-2 1e-3 1e-4; do
+  python data_scripts/compare_runs.py $OUT/val_canonical_shipped/results.csv $OUT/val6_refine_w$W/results.csv \
+    --labels default,refine_weight=$W --out $OUT/val6_refine_w${W}_vs_default.md
+done
 for S in val test; do
   python data_scripts/compare_runs.py $OUT/${S}_canonical_shipped/results.csv $OUT/${S}_canonical_refine100/results.csv \
     --labels default,refine_steps=100 --out $OUT/${S}_canonical_refine100_vs_default.md
 done
+# ... on the validation bodies' one-sided scans and noisy clouds (orientation given), with and without it
+for V in partial noisy_cloud; do
+  for R in 0 100; do
+    ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+      --variants $V --methods ifmatch --canonical --set infer.refine_steps=$R --out $OUT/val_canonical_${V}_refine$R --no-progress
+  done
+  python data_scripts/compare_runs.py $OUT/val_canonical_${V}_refine0/results.csv $OUT/val_canonical_${V}_refine100/results.csv \
+    --labels default,refine_steps=100 --out $OUT/val_canonical_${V}_refine100_vs_default.md
+done
+# ... and on the closed-world table's 20 bodies (re-meshed, canonical frame), with and without it
+for R in 0 100; do
+  ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants remeshed --methods ifmatch --canonical \
+    --set infer.refine_steps=$R --out $OUT/closed20_canonical_refine$R --no-progress
+done
+python data_scripts/compare_runs.py $OUT/closed20_canonical_refine0/results.csv $OUT/closed20_canonical_refine100/results.csv \
+  --labels default,refine_steps=100 --out $OUT/closed20_canonical_refine100_vs_default.md
 python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/results.csv \
   $OUT/test_default_shipped_refine100/results.csv --labels default,refine_steps=100 \
   --out $OUT/test_default_shipped_refine100_vs_default.md

@@ -133,7 +133,7 @@ def test_every_ifmatch_command_of_the_open_world_recipe_parses(tmp_path, monkeyp
     text = (SCRIPTS / "open_world_benchmark.sh").read_text().replace("\\\n", " ")
     values = dict(re.findall(r"^([A-Z]+)=\$?\{?([^}\n]*?)\}?$", text, flags=re.M))
     values.update({"OUT": "results/open_world", "M": "shipped", "V": "noisy_cloud", "CK": "ifmatch/assets/model_cpu.pt",
-                   "K": "1", "S": "test", "W": "1e-3", "LR": "1e-4"})
+                   "K": "1", "S": "test", "W": "1e-3", "LR": "1e-4", "R": "100"})
     values = {k: v.strip('"') for k, v in values.items()}  # quoted values (EV, CH) are word-split by the shell
     assert _recipe_commands_parse("open_world_benchmark.sh", values) >= 10
 
