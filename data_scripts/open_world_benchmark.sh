@@ -186,3 +186,18 @@ python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/r
   --out $OUT/test_default_shipped_refine100_vs_default.md
 python data_scripts/orientation_decisions.py $OUT/test_default_shipped_refine100 --transforms $OW/test/bench/transforms.json \
   --given $OUT/test_canonical_shipped > $OUT/test_default_shipped_refine100/orientation_cost.md
+# both accuracy settings together: 500 stage-2 steps and the field refinement (validation, orientation given;
+# then the default pipeline on the test files)
+ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch --canonical --set infer.stage2_steps=500 --set infer.refine_steps=100 \
+  --out $OUT/val_canonical_s2x500_refine100 --no-progress
+python data_scripts/compare_runs.py $OUT/val_canonical_refine100/results.csv $OUT/val_canonical_s2x500_refine100/results.csv \
+  --labels refine,stage2_steps=500+refine --out $OUT/val_canonical_s2x500_refine100_vs_refine100.md
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+  --set infer.stage2_steps=500 --set infer.refine_steps=100 --out $OUT/test_default_shipped_s2x500_refine100
+python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/results.csv \
+  $OUT/test_default_shipped_s2x500_refine100/results.csv --labels default,stage2_steps=500+refine \
+  --out $OUT/test_default_shipped_s2x500_refine100_vs_default.md
+python data_scripts/orientation_decisions.py $OUT/test_default_shipped_s2x500_refine100 \
+  --transforms $OW/test/bench/transforms.json --given $OUT/test_canonical_refine100 \
+  > $OUT/test_default_shipped_s2x500_refine100/orientation_cost.md
