@@ -15,6 +15,9 @@ steps of :class:`Fitter`, which :meth:`Fitter.fit` runs in order (notebook 05 ru
 3. ``stage2``, Chamfer refinement (Eq. 10, ``losses.ChamferTarget``): bidirectional Chamfer between the
    deformed template and the input points, with early stopping.
 4. ``final_score``: the Chamfer that ranks the starts; the best start's deformed template is the result.
+5. ``refine_field`` (only with ``infer.refine_steps`` > 0; not in the paper): after every decision, the kept
+   fit's predicted DeFieldNet weights take Adam steps of their own on stage 2's Chamfer, held near the
+   latent's field by ``losses.field_change_penalty``; the refined field deforms the result's template.
 
 The budget of a fit is a step count (``stage1_steps``, ``stage2_steps``, early stopping): the same input, seed
 and machine give the same fit. A wall-clock cap (``infer.time_budget_s``) applies only when asked for, and a
