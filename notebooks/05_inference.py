@@ -220,6 +220,27 @@ for f in (fit_A, fit_B):
 print("Chamfer, first -> best step:", [(round(f.history['stage2'][0], 4), round(min(f.history['stage2']), 4)) for f in (fit_A, fit_B)])
 
 # %% [markdown]
+# ### Beyond the paper: the field refinement (`--refine`)
+#
+# Both stages move the latent only, so the fitted field is always one the hypernetwork predicts for some code.
+# On poses and bodies training never sampled, that is what limits the fit. `infer.refine_steps=N` (the
+# `--refine` flag of `ifmatch match` / `ifmatch evaluate`; off by default, as in the paper) adds a last step:
+# the DeFieldNet weights $\omega = \Gamma_{HD}(\alpha_\mathrm{opt})$ become free and take $N$ Adam steps on the
+# same Chamfer (Eq. 10), plus a penalty on how far the field moves from the latent's own
+# (`losses.field_change_penalty`: Jacobian and displacement differences; `docs/method_notes.md`). On the
+# open-world benchmark's held-out bodies it lowers the shipped model's mean error by 1.2-1.8 (README). Here:
+# the same mesh A refitted with it; the latent is the same, only the template it deforms moves.
+
+# %%
+refiner = match.Matcher(CKPT, overrides=["infer.orient=canonical", "infer.refine_steps=100"],
+                        cache_dir=OUT / "fit_cache")
+fit_Ar = refiner.fit(A)
+print("stage 2's last Chamfer -> after the refinement:", round(fit_Ar.quality["latent_score"], 5), "->",
+      round(fit_Ar.quality["refined_score"], 5), f"({fit_Ar.timings['refine']:.1f} s)")
+assert np.allclose(fit_Ar.latent.numpy(), fit_A.latent.numpy()), "the refinement leaves the latent as it was"
+assert fit_Ar.quality["refined_score"] < fit_Ar.quality["latent_score"], "the refined field fits the input closer"
+
+# %% [markdown]
 # ## 3. Fitting a virtual depth scan
 #
 # A single depth camera sees one side of the body: `corrupt.make_variant("depth_scan", ...)` casts one ray
