@@ -165,8 +165,8 @@ for S in val test; do
   python data_scripts/compare_runs.py $OUT/${S}_canonical_shipped/results.csv $OUT/${S}_canonical_refine100/results.csv \
     --labels default,refine_steps=100 --out $OUT/${S}_canonical_refine100_vs_default.md
 done
-# ... on the validation bodies' one-sided scans and noisy clouds (orientation given), with and without it
-for V in partial noisy_cloud; do
+# ... on the validation bodies' one-sided scans, noisy clouds and clutter (orientation given), with and without it
+for V in partial noisy_cloud clutter; do
   for R in 0 100; do
     ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
       --variants $V --methods ifmatch --canonical --set infer.refine_steps=$R --out $OUT/val_canonical_${V}_refine$R --no-progress
