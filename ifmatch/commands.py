@@ -131,8 +131,8 @@ def _add_match(sub) -> None:
                    help="about half the fitting time at the held-out accuracy within noise: "
                    + " ".join(FAST_OVERRIDES) + " (--set applies after it)")
     p.add_argument("--refine", action="store_true",
-                   help="the field refinement after the latent fit (not in the paper): better maps of complete "
-                   "scans in poses training never saw, about 4 s more per shape: " + " ".join(REFINE_OVERRIDES))
+                   help="the field refinement after the latent fit (not in the paper): better maps of poses and "
+                   "bodies training never saw, 3-5 s more per shape: " + " ".join(REFINE_OVERRIDES))
     p.set_defaults(func=_cli_match)
 
 

@@ -363,7 +363,8 @@ class InferConfig:
     quality_max_chamfer: float = 0.08
 
     def __post_init__(self) -> None:
-        _check_positive("infer", self, ("stage1_lr", "stage2_lr", "refine_lr", "refine_points", "n_points", "max_target_points", "n_restarts",
+        _check_positive("infer", self, ("stage1_lr", "stage2_lr", "refine_lr", "refine_points", "n_points",
+                                        "max_target_points", "n_restarts",
                                         "retrieval_points", "n_rotations", "time_budget_s", "outlier_threshold",
                                         "orient_yaws", "orient_latents", "orient_refine",
                                         "quality_max_unexplained", "quality_max_chamfer"))

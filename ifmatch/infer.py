@@ -523,7 +523,7 @@ class Fitter:
 
     def refine_field(self, inp: FitInput, z: torch.Tensor, rotation: np.ndarray
                      ) -> tuple[LayerParams | None, list[float]]:
-        """Step 3b, field refinement (``infer.refine_steps`` > 0; not in the paper, which moves the latent only).
+        """Step 5, field refinement (``infer.refine_steps`` > 0; not in the paper, which moves the latent only).
 
         The DeFieldNet weights that latent ``z`` predicts become free: Adam (``refine_lr``) on stage 2's
         Chamfer plus ``refine_weight`` x :func:`ifmatch.losses.field_change_penalty` against the latent's own
