@@ -174,6 +174,14 @@ for V in partial noisy_cloud clutter; do
   python data_scripts/compare_runs.py $OUT/val_canonical_${V}_refine0/results.csv $OUT/val_canonical_${V}_refine100/results.csv \
     --labels default,refine_steps=100 --out $OUT/val_canonical_${V}_refine100_vs_default.md
 done
+# ... on the test bodies' noisy clouds and one-sided scans (orientation given)
+for V in noisy_cloud partial; do
+  ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+    --variants $V --methods ifmatch --canonical --set infer.refine_steps=100 --out $OUT/test_canonical_${V}_refine100 --no-progress
+  python data_scripts/compare_runs.py $OUT/test_canonical_shipped_corrupted/$V/results.csv \
+    $OUT/test_canonical_${V}_refine100/results.csv --labels default,refine_steps=100 \
+    --out $OUT/test_canonical_${V}_refine100_vs_default.md
+done
 # ... and on the closed-world table's 20 bodies (re-meshed, canonical frame), with and without it
 for R in 0 100; do
   ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants remeshed --methods ifmatch --canonical \
