@@ -163,8 +163,8 @@ def describe_fit(who: str, fit) -> str:
         line += (f"; fit quality: chamfer {q['chamfer_rel']:.4f} of the radius, {100 * q['unexplained']:.1f}% of "
                  f"points unexplained" + (f", orientation margin {q['margin']:.2f}" if np.isfinite(q["margin"]) else ""))
         if "refined_score" in q:  # infer.refine_steps: the figure above is the latent's own fit's
-            line += (f" (before the field refinement; its Chamfer {q['latent_score']:.3g} -> "
-                     f"{q['refined_score']:.3g} after)")
+            line += (f" (the latent's fit; the field refinement took its Chamfer, unit-sphere units, from "
+                     f"{q['latent_score']:.3g} to {q['refined_score']:.3g})")
     return line
 
 

@@ -316,7 +316,8 @@ def test_field_refinement_lowers_the_chamfer_of_the_kept_fit_only_when_asked(loa
     assert res.quality["latent_score"] == off.score and res.quality["refined_score"] == res.score
     assert {k: off.quality[k] for k in off.quality} == {k: res.quality[k] for k in off.quality}
     from ifmatch.match import describe_fit
-    assert "before the field refinement" in describe_fit("a", res) and "refinement" not in describe_fit("a", off)
+    assert "the field refinement took its Chamfer" in describe_fit("a", res)
+    assert "refinement" not in describe_fit("a", off)
     assert chamfer(res.template_deformed, shape.vertices) < chamfer(off.template_deformed, shape.vertices)
     # a huge penalty weight keeps the latent's own field
     stiff = make_fitter(loaded, *small, "infer.refine_steps=5", "infer.refine_weight=1e9").fit(shape, use_cache=False)
