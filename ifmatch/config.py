@@ -665,7 +665,7 @@ FAST_OVERRIDES: tuple[str, ...] = ("infer.stage1_steps=40", "infer.n_points=500"
 
 #: ``--refine`` of ``ifmatch match`` / ``ifmatch evaluate``: the field refinement (``infer.refine_steps``; not in
 #: the paper, so not the default). On the open-world bodies with the orientation given: -1.41 (validation) and
-#: -1.16 (test) mean geodesic error x 100 for about 4 more seconds per fit (README, "Results: the open world").
+#: -1.16 (test) mean geodesic error x 100 for 3-5 more seconds per fit (README, "Results: the open world").
 REFINE_OVERRIDES: tuple[str, ...] = ("infer.refine_steps=100",)
 
 

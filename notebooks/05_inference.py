@@ -228,14 +228,14 @@ print("Chamfer, first -> best step:", [(round(f.history['stage2'][0], 4), round(
 # the DeFieldNet weights $\omega = \Gamma_{HD}(\alpha_\mathrm{opt})$ become free and take $N$ Adam steps on the
 # same Chamfer (Eq. 10), plus a penalty on how far the field moves from the latent's own
 # (`losses.field_change_penalty`: Jacobian and displacement differences; `docs/method_notes.md`). On the
-# open-world benchmark's held-out bodies it lowers the shipped model's mean error by 1.2-1.8 (README). Here:
+# open-world benchmark's held-out bodies it lowers the shipped model's mean error by 0.8-1.8 (README). Here:
 # the same mesh A refitted with it; the latent is the same, only the template it deforms moves.
 
 # %%
-refiner = match.Matcher(CKPT, overrides=["infer.orient=canonical", "infer.refine_steps=100"],
+refiner = match.Matcher(CKPT, overrides=["infer.orient=canonical", *config.REFINE_OVERRIDES],
                         cache_dir=OUT / "fit_cache")
 fit_Ar = refiner.fit(A)
-print("stage 2's last Chamfer -> after the refinement:", round(fit_Ar.quality["latent_score"], 5), "->",
+print("the latent fit's final Chamfer -> after the refinement:", round(fit_Ar.quality["latent_score"], 5), "->",
       round(fit_Ar.quality["refined_score"], 5), f"({fit_Ar.timings['refine']:.1f} s)")
 assert np.allclose(fit_Ar.latent.numpy(), fit_A.latent.numpy()), "the refinement leaves the latent as it was"
 assert fit_Ar.quality["refined_score"] < fit_Ar.quality["latent_score"], "the refined field fits the input closer"
