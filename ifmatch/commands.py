@@ -19,8 +19,8 @@ from pathlib import Path
 
 from . import train as training
 from .checkpoint import parse_device, read_checkpoint
-from .config import (FAST_OVERRIDES, LOSS_WEIGHTS, ORIENT_AXES, REFINE_OVERRIDES, apply_overrides, flag_overrides,
-                     get_preset, loss_preset)
+from .config import (FAST_OVERRIDES, LOSS_WEIGHTS, ORIENT_AXES, REFINE_OVERRIDES, ZOOMOUT_OVERRIDES,
+                     apply_overrides, flag_overrides, get_preset, loss_preset)
 from .cli import nonnegative_int, positive_int
 from .data.io import check_out_not_input, load_shape, save_map
 from .match import Matcher, describe_fit, fit_warning
@@ -133,6 +133,9 @@ def _add_match(sub) -> None:
     p.add_argument("--refine", action="store_true",
                    help="the field refinement after the latent fit (not in the paper): better maps of poses and "
                    "bodies training never saw, 3-5 s more per shape: " + " ".join(REFINE_OVERRIDES))
+    p.add_argument("--zoomout", action="store_true",
+                   help="refine the map by ZoomOut (spectral upsampling; not in the paper): meshes only, a "
+                   "point cloud keeps the template map: " + " ".join(ZOOMOUT_OVERRIDES))
     p.set_defaults(func=_cli_match)
 
 
@@ -153,7 +156,7 @@ def _cli_match(args: argparse.Namespace) -> int:
         check_out_not_input(args.render, args.source, args.target, args.out, option="--render")
     src = load_shape(args.source)
     tgt = load_shape(args.target)
-    flags = flag_overrides(args.fast, args.refine)
+    flags = flag_overrides(args.fast, args.refine, args.zoomout)
     matcher = Matcher(args.checkpoint,
                       overrides=flags + list(args.overrides) + orient_overrides(args.up, args.yaw, args.canonical))
     res, t = matcher.match(src, tgt, seed=args.seed)
@@ -169,6 +172,10 @@ def _cli_match(args: argparse.Namespace) -> int:
         st = t[f"stages_{who}"]
         stages = ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
         print(f"fit {who}: {stages} (total {t['fit_' + who]:.2f} s, {t['starts_' + who]} starts)")
+    if t.get("map_refine") == "zoomout":
+        print(f"map refined by ZoomOut: spectra {t['spectra']:.2f} s, ZoomOut {t['zoomout']:.2f} s")
+    elif "map_refine" in t:
+        print(f"note: --zoomout {t['map_refine'].split(': ', 1)[-1]}: the map is the template map", file=sys.stderr)
     print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
           + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
     if args.render:

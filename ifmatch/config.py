@@ -305,6 +305,15 @@ class InferConfig:
     refine_lr: float = 1e-4
     refine_weight: float = 1e-3
     refine_points: int = 500
+    # the map's refinement (not in the paper, whose map is the nearest neighbours between the two deformed
+    # templates): "none" or "zoomout" (ifmatch.spectral.zoomout_map: the template map turned into a
+    # zoomout_k_init x zoomout_k_init functional map and upsampled to zoomout_k_final, the rounds on
+    # zoomout_samples farthest-point samples per mesh). Triangle meshes only: a pair with a point cloud keeps
+    # the template map. The fits do not depend on these (left out of their cache keys)
+    map_refine: str = "none"
+    zoomout_k_init: int = 20
+    zoomout_k_final: int = 120
+    zoomout_samples: int = 3000
     # template surface points per training latent when ranking them for retrieval
     retrieval_points: int = 1000
     # grid search over yaw angles (about +Y) for inputs that are not aligned, and how many angles
@@ -370,6 +379,14 @@ class InferConfig:
                                         "quality_max_unexplained", "quality_max_chamfer"))
         _check_positive("infer", self, ("orient_steps", "orient_first_steps", "orient_keep"), allow_zero=True)
         _check_choice("infer", "orient", self.orient, ("search", "canonical"))
+        _check_choice("infer", "map_refine", self.map_refine, ("none", "zoomout"))
+        _check_positive("infer", self, ("zoomout_k_init", "zoomout_k_final", "zoomout_samples"))
+        if self.zoomout_k_final < self.zoomout_k_init:
+            raise InputError(f"infer.zoomout_k_final ({self.zoomout_k_final}) must be >= infer.zoomout_k_init "
+                             f"({self.zoomout_k_init})")
+        if self.zoomout_samples <= self.zoomout_k_final:
+            raise InputError(f"infer.zoomout_samples ({self.zoomout_samples}) must exceed infer.zoomout_k_final "
+                             f"({self.zoomout_k_final})")
         _check_choice("infer", "orient_facing_rule", self.orient_facing_rule, ("auto", "chamfer", "unexplained"))
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
@@ -668,17 +685,25 @@ FAST_OVERRIDES: tuple[str, ...] = ("infer.stage1_steps=40", "infer.n_points=500"
 #: -1.16 (test) mean geodesic error x 100 for 3-5 more seconds per fit (README, "Results: the open world").
 REFINE_OVERRIDES: tuple[str, ...] = ("infer.refine_steps=100",)
 
+#: ``--zoomout`` of ``ifmatch match`` / ``ifmatch evaluate``: the template map refined by ZoomOut
+#: (``infer.map_refine``, :mod:`ifmatch.spectral`; not in the paper, so not the default). Meshes only.
+ZOOMOUT_OVERRIDES: tuple[str, ...] = ("infer.map_refine=zoomout",)
 
-def flag_overrides(fast: bool = False, refine: bool = False) -> list[str]:
-    """The ``--set``'s that ``--fast`` and ``--refine`` stand for, in that order (any ``--set`` applies after)."""
-    return (list(FAST_OVERRIDES) if fast else []) + (list(REFINE_OVERRIDES) if refine else [])
+
+def flag_overrides(fast: bool = False, refine: bool = False, zoomout: bool = False) -> list[str]:
+    """The ``--set``'s that ``--fast``, ``--refine`` and ``--zoomout`` stand for, in that order (any ``--set``
+    applies after)."""
+    return ((list(FAST_OVERRIDES) if fast else []) + (list(REFINE_OVERRIDES) if refine else [])
+            + (list(ZOOMOUT_OVERRIDES) if zoomout else []))
 
 
 #: settings added after configs were hashed (checkpoints, study folders, finished runs): at these values they
 #: are left out of :func:`config_hash`, so that the hashes of configs from before them stay as they were
 HASH_NEUTRAL: dict[tuple[str, str], Any] = {("loss", "jacobian_points"): 0, ("infer", "seed"): 0,
                                              ("infer", "refine_steps"): 0, ("infer", "refine_lr"): 1e-4,
-                                             ("infer", "refine_weight"): 1e-3, ("infer", "refine_points"): 500}
+                                             ("infer", "refine_weight"): 1e-3, ("infer", "refine_points"): 500,
+                                             ("infer", "map_refine"): "none", ("infer", "zoomout_k_init"): 20,
+                                             ("infer", "zoomout_k_final"): 120, ("infer", "zoomout_samples"): 3000}
 
 
 def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:

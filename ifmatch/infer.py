@@ -121,6 +121,9 @@ def inference_config(cfg, overrides: Sequence[str] = ()):
 KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer", "seed": 0,
                         "refine_steps": 0, "refine_lr": 1e-4, "refine_weight": 1e-3, "refine_points": 500}
 
+#: Inference settings that act on the map after the fits (:mod:`ifmatch.match`): never part of a fit's key.
+MAP_ONLY_SETTINGS = ("map_refine", "zoomout_k_init", "zoomout_k_final", "zoomout_samples")
+
 
 class EarlyStop:
     """Keeps the best latent of a stage and says when to stop: after ``patience`` steps without a relative
@@ -585,6 +588,8 @@ class Fitter:
         for k, v in KEY_NEUTRAL_SETTINGS.items():  # at these values the keys of older fits stay as they were
             if infer.get(k) == v:
                 infer.pop(k, None)
+        for k in MAP_ONLY_SETTINGS:
+            infer.pop(k, None)
         h.update(json.dumps(infer, sort_keys=True).encode())
         if self.cfg.model.test_time_dropout:  # only then, so that keys of fits without it stay as they were
             h.update(b"test_time_dropout")

@@ -5,6 +5,9 @@ template point j on the target's deformed template, then the nearest target poin
 
     p2p_src_to_tgt[x] = NN_target( D_tgt(t_j) ),   j = NN_{D_src(T)}(x)
 
+With ``infer.map_refine="zoomout"`` (``--zoomout``; not in the paper) a mesh-to-mesh map is then refined by
+ZoomOut (:func:`ifmatch.spectral.zoomout_map`); the confidence and the outlier flag stay the template map's.
+
 The command line (``ifmatch match``) is in :mod:`ifmatch.commands`.
 
 Works for mesh-mesh, mesh-cloud and cloud-cloud pairs (only the points are used). A per-point confidence
@@ -16,8 +19,10 @@ explain them (clutter, outliers). None of the paper's baselines separates clutte
 
 from __future__ import annotations
 
+import hashlib
 import time
-from dataclasses import dataclass
+from collections import OrderedDict
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +32,7 @@ from .checkpoint import apply_inference_overrides, default_checkpoint, load_mode
 from .data.io import Shape
 from .errors import InputError
 from .infer import Fitter, inference_config
+from .spectral import Spectrum, shape_spectrum, zoomout_map
 
 
 @dataclass
@@ -100,6 +106,45 @@ class Matcher:
         dense = dense_template_points(template["vertices"], template["faces"], n_sub)
         ck = f"{self.checkpoint.resolve()}:{self.checkpoint.stat().st_size}:{self.checkpoint.stat().st_mtime_ns}"
         self.fitter = Fitter(model, cfg, template, dense_template=dense, checkpoint_id=ck, cache_dir=cache_dir)
+        self._spectra: OrderedDict[str, Spectrum] = OrderedDict()  # infer.map_refine="zoomout", by geometry
+
+    #: spectra kept for later pairs (a benchmark meets each shape in several pairs); each is about
+    #: n_vertices x zoomout_k_final floats (6k vertices x 120: 6 MB)
+    SPECTRA_KEPT = 16
+
+    def spectrum(self, shape: Shape) -> Spectrum:
+        """The shape's spectrum for ZoomOut (``infer.zoomout_k_final`` eigenpairs), kept for later pairs."""
+        inf = self.cfg.infer
+        h = hashlib.sha1(np.ascontiguousarray(shape.vertices, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(shape.faces, dtype=np.int64).tobytes())
+        key = f"{h.hexdigest()}:{inf.zoomout_k_final}:{inf.zoomout_samples}"
+        if key in self._spectra:
+            self._spectra.move_to_end(key)
+            return self._spectra[key]
+        sp = shape_spectrum(shape, inf.zoomout_k_final, samples=inf.zoomout_samples)
+        self._spectra[key] = sp
+        while len(self._spectra) > self.SPECTRA_KEPT:
+            self._spectra.popitem(last=False)
+        return sp
+
+    def refine_map(self, src: Shape, tgt: Shape, res: MatchResult, t: dict) -> MatchResult:
+        """``infer.map_refine``: the ZoomOut refinement of a mesh-to-mesh map (timings into ``t``), or ``res``
+        as it is (no refinement asked for; a point cloud on either side: ``t["map_refine"]`` says so)."""
+        inf = self.cfg.infer
+        if inf.map_refine == "none":
+            return res
+        if src.is_cloud or tgt.is_cloud:
+            t["map_refine"] = "skipped: ZoomOut needs two meshes"
+            return res
+        t0 = time.perf_counter()
+        spectra = (self.spectrum(src), self.spectrum(tgt))
+        t["spectra"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        p2p = zoomout_map(src, tgt, res.p2p_src_to_tgt, k_init=inf.zoomout_k_init, k_final=inf.zoomout_k_final,
+                          samples=inf.zoomout_samples, spectra=spectra)
+        t["zoomout"] = time.perf_counter() - t0
+        t["map_refine"] = "zoomout"
+        return replace(res, p2p_src_to_tgt=p2p)
 
     def fit(self, shape: Shape, seed: int = 0):
         return self.fitter.fit(shape, seed=seed)
@@ -115,6 +160,7 @@ class Matcher:
         t0 = time.perf_counter()
         res = match_fits(src, tgt, fs, ft, outlier_threshold=self.cfg.infer.outlier_threshold)
         t["map"] = time.perf_counter() - t0
+        res = self.refine_map(src, tgt, res, t)
         t["stages_source"] = fs.timings
         t["stages_target"] = ft.timings
         t["starts_source"], t["starts_target"] = fs.n_starts, ft.n_starts

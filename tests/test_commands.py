@@ -87,3 +87,19 @@ def test_fast_applies_its_settings_before_set(tmp_path, monkeypatch):
             args.func(args)
         assert apply_overrides(get_preset("cpu"), seen[-1]).infer.refine_steps == 0
     assert apply_overrides(get_preset("cpu"), list(REFINE_OVERRIDES)).infer.refine_steps > 0
+    # --zoomout: the map refinement's setting, after --refine's and before --set's
+    from ifmatch.config import ZOOMOUT_OVERRIDES
+
+    for cmd in (["match", str(a), str(b), "--out", str(tmp_path / "m.txt")],
+                ["evaluate", "--benchmark", str(tmp_path), "--out", str(tmp_path / "r")]):
+        args = parser.parse_args(cmd + ["--refine", "--zoomout", "--set", "infer.zoomout_k_init=30"])
+        with pytest.raises(_Stop):
+            args.func(args)
+        assert seen[-1][:len(REFINE_OVERRIDES) + len(ZOOMOUT_OVERRIDES)] == \
+            list(REFINE_OVERRIDES) + list(ZOOMOUT_OVERRIDES)
+        cfg = apply_overrides(get_preset("cpu"), seen[-1])
+        assert (cfg.infer.map_refine, cfg.infer.zoomout_k_init) == ("zoomout", 30)
+        args = parser.parse_args(cmd)
+        with pytest.raises(_Stop):
+            args.func(args)
+        assert apply_overrides(get_preset("cpu"), seen[-1]).infer.map_refine == "none"

@@ -211,3 +211,18 @@ def test_save_config_is_an_atomic_write(tmp_path, monkeypatch):
     p = save_config(tmp_path / "c.json", get_preset("quick"))
     assert calls == [p] and load_config(p) == get_preset("quick")
     assert sorted(os.listdir(tmp_path)) == ["c.json"]
+
+
+def test_map_refine_settings_are_checked_and_hash_neutral_when_off():
+    a = get_preset("cpu")
+    assert a.infer.map_refine == "none"  # the paper's map by default
+    # at their defaults the settings are left out of the hash (hashes from before them stay as they were)
+    from ifmatch.config import HASH_NEUTRAL
+
+    for k in ("map_refine", "zoomout_k_init", "zoomout_k_final", "zoomout_samples"):
+        assert HASH_NEUTRAL[("infer", k)] == getattr(a.infer, k)
+    assert config_hash(apply_overrides(a, ["infer.map_refine=zoomout"])) != config_hash(a)
+    for bad, match in (("infer.map_refine=icp", "map_refine"), ("infer.zoomout_k_init=0", "zoomout_k_init"),
+                       ("infer.zoomout_k_final=10", "zoomout_k_final"), ("infer.zoomout_samples=100", "zoomout_samples")):
+        with pytest.raises(InputError, match=match):
+            apply_overrides(a, [bad])

@@ -14,7 +14,7 @@ import pytest
 import ifmatch
 
 PACKAGE = Path(ifmatch.__file__).parent
-METHOD_MODULES = ("nets", "model", "losses", "sdr", "train", "infer", "match", "config", "checkpoint")
+METHOD_MODULES = ("nets", "model", "losses", "sdr", "train", "infer", "match", "config", "checkpoint", "spectral")
 FORBIDDEN = ("ifmatch.studies", "ifmatch.eval", "ifmatch.viz")
 
 

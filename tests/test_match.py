@@ -284,3 +284,51 @@ def test_describe_fit_names_the_facing_checks_evidence():
                                                   quality=q))
     assert "(final Chamfer in file units: 12.5 searched, 9.75 turned)" in line
     assert "facing checked" not in describe_fit("target", SimpleNamespace(orientation=o, quality=q))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# infer.map_refine="zoomout" (--zoomout)
+# ----------------------------------------------------------------------------------------------------------
+ZO_SMALL = ["infer.map_refine=zoomout", "infer.zoomout_k_init=10", "infer.zoomout_k_final=30",
+            "infer.zoomout_samples=500"]
+
+
+def test_zoomout_refines_the_template_map_of_two_meshes_from_the_same_fits(quick_run, humans_dir, split,
+                                                                          tmp_path):
+    from ifmatch.spectral import zoomout_map
+
+    a, b = (_mesh(humans_dir, n) for n in split["test"])
+    plain = Matcher(quick_run["ckpt"], cache_dir=tmp_path)
+    zo = Matcher(quick_run["ckpt"], cache_dir=tmp_path, overrides=ZO_SMALL)
+    assert zo.fitter.cache_key(a) == plain.fitter.cache_key(a)  # the map settings are not part of a fit's key
+    res0, t0 = plain.match(a, b)
+    res, t = zo.match(a, b)
+    assert "map_refine" not in t0 and t["map_refine"] == "zoomout" and t["zoomout"] >= 0 and t["spectra"] >= 0
+    expected = zoomout_map(a, b, res0.p2p_src_to_tgt, k_init=10, k_final=30, samples=500)
+    np.testing.assert_array_equal(res.p2p_src_to_tgt, expected)
+    assert not np.array_equal(res.p2p_src_to_tgt, res0.p2p_src_to_tgt)
+    # the confidence and the outlier flag stay the template map's
+    np.testing.assert_array_equal(res.outlier, res0.outlier)
+    np.testing.assert_array_equal(res.confidence, res0.confidence)
+    assert len(zo._spectra) == 2
+    zo.match(a, b)
+    assert len(zo._spectra) == 2  # the spectra are kept for the next pair with the same shapes
+
+
+def test_zoomout_leaves_a_pair_with_a_cloud_alone(files, quick_run, tmp_path, capsys):
+    src, tgt = load_shape(files["mesh0"]), load_shape(files["cloud1"])
+    res0, _ = Matcher(quick_run["ckpt"], cache_dir=tmp_path).match(src, tgt)
+    res, t = Matcher(quick_run["ckpt"], cache_dir=tmp_path, overrides=ZO_SMALL).match(src, tgt)
+    assert t["map_refine"].startswith("skipped")
+    np.testing.assert_array_equal(res.p2p_src_to_tgt, res0.p2p_src_to_tgt)
+    code = _match(files, "mesh0", "cloud1", tmp_path / "map.txt", quick_run["ckpt"], "--zoomout",
+                  *[x for s in ZO_SMALL[1:] for x in ("--set", s)])
+    assert code == 0
+    assert "ZoomOut needs two meshes" in capsys.readouterr().err
+
+
+def test_cli_zoomout_on_two_meshes_says_so(files, quick_run, tmp_path, capsys):
+    code = _match(files, "mesh0", "mesh1", tmp_path / "map.txt", quick_run["ckpt"], "--zoomout",
+                  *[x for s in ZO_SMALL[1:] for x in ("--set", s)])
+    assert code == 0
+    assert "map refined by ZoomOut" in capsys.readouterr().out

@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..data.io import Shape, normalise
+from ..spectral import farthest_point_sample, referenced, spectral_mesh
 
 __all__ = ["euclidean_nn", "zoomout", "farthest_point_sample", "BASELINES"]
 
@@ -44,74 +45,6 @@ def euclidean_nn(src: Shape, tgt: Shape) -> np.ndarray:
     Vt, _ = normalise(tgt.vertices)
     _, idx = cKDTree(Vt).query(Vs, k=1)
     return np.asarray(idx, dtype=np.int64)
-
-
-def _referenced(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices used by some face, and the faces re-indexed onto them (drops isolated vertices)."""
-    F = np.asarray(shape.faces, dtype=np.int64)
-    if F.min() < 0 or F.max() >= shape.n_vertices:
-        raise InputError(f"shape {shape.name!r}: face indices out of range")
-    used = np.unique(F)
-    remap = np.full(shape.n_vertices, -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return used, remap[F]
-
-
-def farthest_point_sample(points: np.ndarray, n: int, start: int = 0) -> np.ndarray:
-    """Deterministic Euclidean farthest point sampling.
-
-    Parameters
-    ----------
-    points : (N, 3) float array
-    n : int
-        Number of samples (clipped to N).
-    start : int
-        First sample.
-
-    Returns
-    -------
-    idx : (min(n, N),) int64 array
-        Indices into ``points``, in sampling order.
-    """
-    P = np.asarray(points, dtype=np.float64)
-    n = int(min(n, len(P)))
-    idx = np.empty(n, dtype=np.int64)
-    d = np.full(len(P), np.inf)
-    cur = int(start)
-    for i in range(n):
-        idx[i] = cur
-        d = np.minimum(d, np.einsum("ij,ij->i", P - P[cur], P - P[cur]))
-        cur = int(np.argmax(d))
-    return idx
-
-
-def _spectral_mesh(V: np.ndarray, F: np.ndarray, k: int, laplacian: str, name: str):
-    """A pyFM TriMesh, area-normalised and centred, with its first ``k`` Laplace-Beltrami eigenpairs.
-
-    The eigenpairs are pyFM's (shift-invert Lanczos, ``W x = lambda A x``, shift -0.01) but started from a
-    fixed vector: left to itself ARPACK starts from a fresh random one on every call, which on a mesh with
-    repeated eigenvalues (a partial shape in several pieces) picks another basis of the eigenspace each
-    time, so the same pair gave another ZoomOut map on every run.
-    """
-    from pyFM.mesh import TriMesh
-    from scipy.sparse.linalg import eigsh
-
-    tried = ["cotan", "robust"] if laplacian == "auto" else [laplacian]
-    err: Exception | None = None
-    for kind in tried:
-        mesh = TriMesh(V, F, area_normalize=True, center=True, name=name)
-        try:
-            mesh.compute_operators(robust=(kind == "robust"))
-            v0 = np.random.default_rng(0).uniform(-1.0, 1.0, mesh.stiffness.shape[0])
-            mesh.eigenvalues, mesh.eigenvectors = eigsh(mesh.stiffness, k=k, M=mesh.mass, sigma=-0.01, v0=v0)
-        except Exception as e:  # noqa: BLE001 - eigensolver failures on degenerate meshes; try the next Laplacian
-            err = e
-            continue
-        ev, evec = mesh.eigenvalues, mesh.eigenvectors
-        if evec is not None and np.isfinite(ev).all() and np.isfinite(evec).all() and len(ev) >= k:
-            return mesh
-        err = RuntimeError("non-finite or missing eigenpairs")
-    raise InputError(f"zoomout: Laplace-Beltrami spectrum of {name!r} failed ({err})")
 
 
 def zoomout(
@@ -189,14 +122,14 @@ def zoomout(
     from pyFM.functional import FunctionalMapping
 
     t0 = time.perf_counter()
-    used_s, Fs = _referenced(src)
-    used_t, Ft = _referenced(tgt)
+    used_s, Fs = referenced(src)
+    used_t, Ft = referenced(tgt)
     for used, s in ((used_s, src), (used_t, tgt)):
         if len(used) <= k_final:
             raise InputError(f"zoomout: {s.name!r} has {len(used)} referenced vertices, need more than k_final={k_final}")
     # mesh 1 = target, mesh 2 = source: pyFM's p2p_21 is then "for each source vertex, a target vertex".
-    mesh_t = _spectral_mesh(tgt.vertices[used_t], Ft, k_final, laplacian, tgt.name or "target")
-    mesh_s = _spectral_mesh(src.vertices[used_s], Fs, k_final, laplacian, src.name or "source")
+    mesh_t = spectral_mesh(tgt.vertices[used_t], Ft, k_final, laplacian, tgt.name or "target")
+    mesh_s = spectral_mesh(src.vertices[used_s], Fs, k_final, laplacian, src.name or "source")
     t1 = time.perf_counter()
 
     model = FunctionalMapping(mesh_t, mesh_s)

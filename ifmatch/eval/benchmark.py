@@ -71,7 +71,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..config import REFINE_OVERRIDES, flag_overrides
+from ..config import REFINE_OVERRIDES, ZOOMOUT_OVERRIDES, flag_overrides
 from ..errors import InputError
 from .dataset_plan import DATASET_CHOICES, plan_dataset
 from .geodesics import GeodesicDistances
@@ -576,7 +576,7 @@ def _cli(args: argparse.Namespace) -> int:
     _check_method_names(names)
     plan = _plan_from_args(args)
     check_out_dir(args.out, plan)  # before the checkpoints load and long before the first fit
-    overrides = flag_overrides(args.fast, args.refine) + list(args.infer_overrides) \
+    overrides = flag_overrides(args.fast, args.refine, args.zoomout) + list(args.infer_overrides) \
         + (["infer.orient=canonical"] if args.canonical else [])
     methods, notes = build_methods(names, args.checkpoint, args.surface_only_checkpoint, overrides,
                                    cache_dir=args.out / "fits")
@@ -693,6 +693,9 @@ def add_cli(subparsers: Any) -> None:
     p.add_argument("--refine", action="store_true",
                    help="the learned matchers refine each fit's field after the latent (not in the paper; "
                    + " ".join(REFINE_OVERRIDES) + "; --set applies after it)")
+    p.add_argument("--zoomout", action="store_true",
+                   help="the learned matchers' mesh-to-mesh maps are refined by ZoomOut (not in the paper; "
+                   + " ".join(ZOOMOUT_OVERRIDES) + "; pairs with a point cloud keep the template map)")
     p.add_argument("--fresh", action="store_true",
                    help="recompute every pair even if OUT/pairs holds it from an earlier run (fits in OUT/fits "
                    "are still reused: their cache key covers the checkpoint and config)")
