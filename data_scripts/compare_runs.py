@@ -2,6 +2,10 @@
 
     python data_scripts/compare_runs.py A/results.csv B/results.csv --labels "shipped,wide" [--method ifmatch]
         [--other-method euclidean] [--out table.md]
+    python data_scripts/compare_runs.py A1/results.csv,A2/results.csv B1/results.csv,B2/results.csv ...
+
+A side given as several comma-separated files (e.g. one training recipe under two seeds) is the per-pair mean
+over its runs, on the pairs every one of them scored: the comparison of two recipes with the seed averaged out.
 
 For each variant both runs scored: the mean (95% bootstrap interval), median, shares of pairs under 5 and over
 15 of each run, and the paired difference B - A on the pairs both scored (95% bootstrap interval; negative: B
@@ -28,14 +32,21 @@ def read_rows(path: Path, method: str) -> dict[tuple[str, str, str], float]:
                 for r in csv.DictReader(f) if r["method"] == method and r["status"] == "ok"}
 
 
+def read_side(paths: list[Path], method: str) -> dict[tuple[str, str, str], float]:
+    """One side of the comparison: a run's rows, or the per-pair mean of several runs' (pairs all scored)."""
+    runs = [read_rows(p, method) for p in paths]
+    keys = set(runs[0]).intersection(*runs[1:])
+    return {k: float(np.mean([r[k] for r in runs])) for k in keys}
+
+
 def _cell(x: np.ndarray) -> str:
     lo, hi = bootstrap_mean_ci(x)
     return f"{x.mean():.2f} [{lo:.2f}, {hi:.2f}] | {np.median(x):.2f} | {100 * share_below(x, 5):.0f}% | " \
            f"{100 * share_above(x, 15):.0f}%"
 
 
-def compare(a: Path, b: Path, labels: tuple[str, str], method: str, other: str | None) -> str:
-    ra, rb = read_rows(a, method), read_rows(b, other or method)
+def compare(a: list[Path], b: list[Path], labels: tuple[str, str], method: str, other: str | None) -> str:
+    ra, rb = read_side(a, method), read_side(b, other or method)
     lines = [f"| variant | pairs | {labels[0]}: mean [95%] | median | < 5 | > 15 | {labels[1]}: mean [95%] | "
              f"median | < 5 | > 15 | {labels[1]} - {labels[0]} [95%] |", "|" + "---|" * 11]
     for v in sorted({k[0] for k in ra} & {k[0] for k in rb}):
@@ -48,8 +59,8 @@ def compare(a: Path, b: Path, labels: tuple[str, str], method: str, other: str |
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("a", type=Path)
-    p.add_argument("b", type=Path)
+    p.add_argument("a", help="results.csv, or several comma-separated (their per-pair mean)")
+    p.add_argument("b", help="results.csv, or several comma-separated (their per-pair mean)")
     p.add_argument("--labels", default="A,B")
     p.add_argument("--method", default="ifmatch")
     p.add_argument("--other-method", default=None)
@@ -59,11 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     if len(labels) != 2:
         print("compare_runs: error: --labels needs two names", file=sys.stderr)
         return 2
-    for f in (args.a, args.b):
+    sides = [[Path(x.strip()) for x in side.split(",") if x.strip()] for side in (args.a, args.b)]
+    for f in (f for side in sides for f in side):
         if not f.is_file():
             print(f"compare_runs: error: {f} is not a file", file=sys.stderr)
             return 2
-    text = compare(args.a, args.b, labels, args.method, args.other_method)
+    if not all(sides):
+        print("compare_runs: error: each side needs at least one results.csv", file=sys.stderr)
+        return 2
+    text = compare(sides[0], sides[1], labels, args.method, args.other_method)
     print(text)
     if args.out:
         args.out.write_text(text + "\n")

@@ -27,16 +27,17 @@ for cfg in default "${KNOBS[@]}"; do
 done
 # the whole training (base), with the cheaper steps (fast, jp125), under another training seed (base_s1: how far
 # two trainings of one recipe land apart) and with the Jacobian subset's saved time spent on more steps
-# (jp125_5400: 5,400 steps at 0.70x the step = the base's 3,780 steps' CPU time), then each model on the
-# open-world bodies
+# (jp125_5400: 5,400 steps at 0.70x the step = the base's 3,780 steps' CPU time), the subset under the second
+# seed too (jp125_s1: two seeds per arm, compared seed-averaged), then each model on the open-world bodies
 FAST=(--set loss.jacobian_points=125 --set data.n_sdr=500)
-for M in base fast jp125 base_s1 jp125_5400; do
+for M in base fast jp125 base_s1 jp125_5400 jp125_s1; do
   case $M in
     base) SETS=() ;;
     fast) SETS=("${FAST[@]}") ;;
     jp125) SETS=(--set loss.jacobian_points=125) ;;
     base_s1) SETS=(--set train.seed=1) ;;
     jp125_5400) SETS=(--set loss.jacobian_points=125 --set train.max_steps=5400) ;;
+    jp125_s1) SETS=(--set loss.jacobian_points=125 --set train.seed=1) ;;
   esac
   R=(); [ -f $OUT/train_$M/last.pt ] && R=(--resume)
   ifmatch train --preset cpu --data $DATA --out $OUT/train_$M --loss-weights upstream --set train.max_minutes=none \
@@ -55,8 +56,16 @@ python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/trai
 python data_scripts/compare_training_logs.py $OUT/train_base/log.jsonl $OUT/train_base_s1/log.jsonl \
   --labels base,seed-1 --window 500 > $OUT/train_base_s1_vs_base.md
 for split in val test; do
-  for M in fast jp125 base_s1 jp125_5400; do
+  for M in fast jp125 base_s1 jp125_5400 jp125_s1; do
     python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv $OUT/${split}_canonical_$M/results.csv \
       --labels base,$M --out $OUT/${split}_canonical_${M}_vs_base.md
   done
+done
+python data_scripts/compare_training_logs.py $OUT/train_jp125/log.jsonl $OUT/train_jp125_s1/log.jsonl \
+  --labels jacobian_points=125,jacobian_points=125+seed-1 --window 500 > $OUT/train_jp125_s1_vs_jp125.md
+# two seeds per arm: the Jacobian subset against the base, each side the per-pair mean over its two trainings
+for split in val test; do
+  python data_scripts/compare_runs.py $OUT/${split}_canonical_base/results.csv,$OUT/${split}_canonical_base_s1/results.csv \
+    $OUT/${split}_canonical_jp125/results.csv,$OUT/${split}_canonical_jp125_s1/results.csv \
+    --labels "base (seeds 0+1),jacobian_points=125 (seeds 0+1)" --out $OUT/${split}_canonical_jp125_2seeds_vs_base_2seeds.md
 done

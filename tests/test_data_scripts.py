@@ -181,6 +181,14 @@ def test_compare_runs_pairs_rows_by_variant_source_target(tmp_path):
     row = p.stdout.strip().splitlines()[-1]
     assert row.startswith("| v | 5 | 12.00 [") and row.endswith("| -2.00 [-2.00, -2.00] |"), row
     assert _run("compare_runs.py", str(a), str(tmp_path / "missing.csv")).returncode == 2
+    # a side of several runs is their per-pair mean, on the pairs all of them scored
+    c = tmp_path / "c.csv"
+    c.write_text(head + "".join(f"v,ifmatch,{i},s{i},t{i},ok,{12 + i}\n" for i in range(4)))
+    p = _run("compare_runs.py", str(a), f"{b},{c}", "--labels", "A,B")
+    assert p.returncode == 0, p.stderr
+    row = p.stdout.strip().splitlines()[-1]  # pairs 0-3: B = mean(8+i, 12+i) = 10+i, A = 10+i
+    assert row.startswith("| v | 4 | 11.50 [") and row.endswith("| +0.00 [+0.00, +0.00] |"), row
+    assert _run("compare_runs.py", str(a), f"{b},{tmp_path / 'missing.csv'}").returncode == 2
 
 
 @pytest.mark.parametrize("script", sorted(p.name for p in SCRIPTS.glob("*.py")))
