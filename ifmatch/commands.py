@@ -134,8 +134,8 @@ def _add_match(sub) -> None:
                    help="the field refinement after the latent fit (not in the paper): better maps of poses and "
                    "bodies training never saw, 3-5 s more per shape: " + " ".join(REFINE_OVERRIDES))
     p.add_argument("--zoomout", action="store_true",
-                   help="refine the map by ZoomOut (spectral upsampling; not in the paper): meshes only, a "
-                   "point cloud keeps the template map: " + " ".join(ZOOMOUT_OVERRIDES))
+                   help="refine the map by ZoomOut (spectral upsampling; not in the paper): complete meshes only, "
+                   "a point cloud or a partial mesh keeps the template map: " + " ".join(ZOOMOUT_OVERRIDES))
     p.set_defaults(func=_cli_match)
 
 
@@ -175,7 +175,8 @@ def _cli_match(args: argparse.Namespace) -> int:
     if t.get("map_refine") == "zoomout":
         print(f"map refined by ZoomOut: spectra {t['spectra']:.2f} s, ZoomOut {t['zoomout']:.2f} s")
     elif "map_refine" in t:
-        print(f"note: --zoomout {t['map_refine'].split(': ', 1)[-1]}: the map is the template map", file=sys.stderr)
+        print(f"note: --zoomout skipped ({t['map_refine'].split(': ', 1)[-1]}): the map is the template map",
+              file=sys.stderr)
     print(f"map: {t['map']:.3f} s; wrote {args.out} ({len(p2p)} lines"
           + (f", {int(res.outlier.sum())} flagged outliers)" if args.flag_outliers else ")"))
     if args.render:

@@ -309,11 +309,14 @@ class InferConfig:
     # templates): "none" or "zoomout" (ifmatch.spectral.zoomout_map: the template map turned into a
     # zoomout_k_init x zoomout_k_init functional map and upsampled to zoomout_k_final, the rounds on
     # zoomout_samples farthest-point samples per mesh). Triangle meshes only: a pair with a point cloud keeps
-    # the template map. The fits do not depend on these (left out of their cache keys)
+    # the template map, and so does a mesh whose open boundary is longer than zoomout_max_boundary x the square
+    # root of its area (ifmatch.spectral.boundary_ratio: a partial body, where ZoomOut made the map much worse).
+    # The fits do not depend on these (left out of their cache keys)
     map_refine: str = "none"
     zoomout_k_init: int = 20
     zoomout_k_final: int = 120
     zoomout_samples: int = 3000
+    zoomout_max_boundary: float = 0.5
     # template surface points per training latent when ranking them for retrieval
     retrieval_points: int = 1000
     # grid search over yaw angles (about +Y) for inputs that are not aligned, and how many angles
@@ -381,6 +384,7 @@ class InferConfig:
         _check_choice("infer", "orient", self.orient, ("search", "canonical"))
         _check_choice("infer", "map_refine", self.map_refine, ("none", "zoomout"))
         _check_positive("infer", self, ("zoomout_k_init", "zoomout_k_final", "zoomout_samples"))
+        _check_positive("infer", self, ("zoomout_max_boundary",), allow_zero=True)
         if self.zoomout_k_final < self.zoomout_k_init:
             raise InputError(f"infer.zoomout_k_final ({self.zoomout_k_final}) must be >= infer.zoomout_k_init "
                              f"({self.zoomout_k_init})")
@@ -703,7 +707,8 @@ HASH_NEUTRAL: dict[tuple[str, str], Any] = {("loss", "jacobian_points"): 0, ("in
                                              ("infer", "refine_steps"): 0, ("infer", "refine_lr"): 1e-4,
                                              ("infer", "refine_weight"): 1e-3, ("infer", "refine_points"): 500,
                                              ("infer", "map_refine"): "none", ("infer", "zoomout_k_init"): 20,
-                                             ("infer", "zoomout_k_final"): 120, ("infer", "zoomout_samples"): 3000}
+                                             ("infer", "zoomout_k_final"): 120, ("infer", "zoomout_samples"): 3000,
+                                             ("infer", "zoomout_max_boundary"): 0.5}
 
 
 def config_hash(cfg: Config, sections: tuple[str, ...] | None = None) -> str:

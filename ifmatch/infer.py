@@ -122,7 +122,7 @@ KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_faci
                         "refine_steps": 0, "refine_lr": 1e-4, "refine_weight": 1e-3, "refine_points": 500}
 
 #: Inference settings that act on the map after the fits (:mod:`ifmatch.match`): never part of a fit's key.
-MAP_ONLY_SETTINGS = ("map_refine", "zoomout_k_init", "zoomout_k_final", "zoomout_samples")
+MAP_ONLY_SETTINGS = ("map_refine", "zoomout_k_init", "zoomout_k_final", "zoomout_samples", "zoomout_max_boundary")
 
 
 class EarlyStop:

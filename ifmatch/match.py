@@ -32,7 +32,7 @@ from .checkpoint import apply_inference_overrides, default_checkpoint, load_mode
 from .data.io import Shape
 from .errors import InputError
 from .infer import Fitter, inference_config
-from .spectral import Spectrum, shape_spectrum, zoomout_map
+from .spectral import Spectrum, boundary_ratio, shape_spectrum, zoomout_map
 
 
 @dataclass
@@ -129,13 +129,20 @@ class Matcher:
 
     def refine_map(self, src: Shape, tgt: Shape, res: MatchResult, t: dict) -> MatchResult:
         """``infer.map_refine``: the ZoomOut refinement of a mesh-to-mesh map (timings into ``t``), or ``res``
-        as it is (no refinement asked for; a point cloud on either side: ``t["map_refine"]`` says so)."""
+        as it is (no refinement asked for; a point cloud or a mesh with a long open boundary on either side:
+        ``t["map_refine"]`` says so)."""
         inf = self.cfg.infer
         if inf.map_refine == "none":
             return res
         if src.is_cloud or tgt.is_cloud:
             t["map_refine"] = "skipped: ZoomOut needs two meshes"
             return res
+        for who, shape in (("source", src), ("target", tgt)):
+            b = boundary_ratio(shape)
+            if b > inf.zoomout_max_boundary:
+                t["map_refine"] = (f"skipped: the {who} has an open boundary {b:.2f} x sqrt(area) long (a partial "
+                                   f"shape?), over infer.zoomout_max_boundary={inf.zoomout_max_boundary:g}")
+                return res
         t0 = time.perf_counter()
         spectra = (self.spectrum(src), self.spectrum(tgt))
         t["spectra"] = time.perf_counter() - t0

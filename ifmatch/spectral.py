@@ -14,7 +14,9 @@ Not part of the paper's method: its map is the nearest-neighbour map between the
 
 ZoomOut needs a triangle mesh on both sides (a Laplacian with a mass matrix): point clouds are left with the
 template map. It keeps the map's large-scale choices (which arm is which) and smooths out the rest; it cannot
-mend a map that is wrong at large scale, and on a partial shape its spectrum is not the whole body's.
+mend a map that is wrong at large scale, and on a partial shape its spectrum is not the whole body's: there it
+makes the map much worse, so the Matcher skips it for a mesh with a long open boundary
+(:func:`boundary_ratio`, ``infer.zoomout_max_boundary``).
 
 The ZoomOut baseline (:func:`ifmatch.eval.baselines.zoomout`) builds its spectra with the same functions.
 """
@@ -30,7 +32,8 @@ from scipy.spatial import cKDTree
 from .data.io import Shape
 from .errors import InputError
 
-__all__ = ["referenced", "farthest_point_sample", "spectral_mesh", "Spectrum", "shape_spectrum", "zoomout_map"]
+__all__ = ["referenced", "farthest_point_sample", "spectral_mesh", "Spectrum", "shape_spectrum", "zoomout_map",
+           "boundary_ratio"]
 
 
 def referenced(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
@@ -44,6 +47,25 @@ def referenced(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
     remap = np.full(shape.n_vertices, -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     return used, remap[F]
+
+
+def boundary_ratio(shape: Shape) -> float:
+    """Total length of a mesh's open boundary (edges of one face only) over the square root of its area.
+
+    Scale-free: 0 for a closed surface; a body cut by a plane (a part removed, a one-sided scan) has the cut's
+    perimeter, about the body's girth there. Measured on the benchmarks' meshes: 0.00 for every complete
+    re-meshed body, 0.87-4.7 for bodies with 20% of their area cut away (README, "Results: the open world").
+    """
+    if shape.is_cloud:
+        raise InputError(f"{shape.name!r} is a point cloud: it has no boundary")
+    V = np.asarray(shape.vertices, dtype=np.float64)
+    F = np.asarray(shape.faces, dtype=np.int64)
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    u, count = np.unique(e, axis=0, return_counts=True)
+    b = u[count == 1]
+    length = float(np.linalg.norm(V[b[:, 0]] - V[b[:, 1]], axis=1).sum())
+    area = 0.5 * float(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum())
+    return length / np.sqrt(area) if area > 0 else float("inf")
 
 
 def farthest_point_sample(points: np.ndarray, n: int, start: int = 0) -> np.ndarray:

@@ -86,7 +86,7 @@ from scipy.spatial import cKDTree
 import ifmatch
 from ifmatch.threads import configure_threads
 from ifmatch.eval import baselines, geodesics, metrics
-from ifmatch import checkpoint, config, errors, infer, match, mode
+from ifmatch import checkpoint, config, errors, infer, match, mode, spectral
 from ifmatch.data import corrupt, humans, io
 from ifmatch.viz import plots, render
 from ifmatch import train as T
@@ -424,6 +424,29 @@ curves = {k: (100 * t, f) for k, (t, f) in ((k, metrics.accuracy_curve(e)) for k
 fig, ax = plots.plot_accuracy_curves(curves, title=f"accuracy curves ({LABEL})")
 fig.savefig(OUT / "accuracy.png", dpi=80, bbox_inches="tight")
 plt.show()
+
+# %% [markdown]
+# ### Beyond the paper: the map refined by ZoomOut (`--zoomout`)
+#
+# The map above is the nearest-neighbour map through the two deformed templates: where a fitted template is
+# right at large scale but slides a little along the surface, the map slides with it. `infer.map_refine=zoomout`
+# (`--zoomout` of `ifmatch match` / `ifmatch evaluate`; off by default, as in the paper) refines a mesh-to-mesh
+# map intrinsically: the map becomes a small functional map between the two meshes' first Laplace-Beltrami
+# eigenfunctions (20 of them) and is upsampled one eigenfunction at a time to 120 (ZoomOut;
+# `spectral.zoomout_map`, `docs/method_notes.md`). It keeps the map's large-scale choices and cannot mend a map
+# that is wrong at large scale; point clouds keep the template map. On the open-world benchmark's held-out
+# bodies it is the largest single gain we measured (README). Quick mode uses fewer eigenfunctions and samples
+# (the quick model's map is too coarse for the refinement to say much).
+
+# %%
+ZO_K, ZO_SAMPLES = ((10, 40), 1000) if QUICK else ((20, 120), 3000)
+p2p_AB_zo = spectral.zoomout_map(A, B, p2p_AB, k_init=ZO_K[0], k_final=ZO_K[1], samples=ZO_SAMPLES)
+err["A->B ifmatch + ZoomOut"] = metrics.geodesic_error(p2p_AB_zo, gt_AB, G_B)
+for k in ("A->B ifmatch", "A->B ifmatch + ZoomOut"):
+    print(f"{k:24s} mean error x100 = {err[k].mean_x100:6.2f}")
+assert p2p_AB_zo.shape == p2p_AB.shape and p2p_AB_zo.min() >= 0 and p2p_AB_zo.max() < B.n_vertices
+show(render.render_pair_colour_transfer(A.vertices, A.faces, B.vertices, B.faces, p2p_AB_zo),
+     f"mesh A -> mesh B, refined by ZoomOut ({LABEL})", path=OUT / "transfer_mesh_mesh_zoomout.png")
 
 # %% [markdown]
 # ## 8. The outlier flag on a cluttered cloud

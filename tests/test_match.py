@@ -327,6 +327,20 @@ def test_zoomout_leaves_a_pair_with_a_cloud_alone(files, quick_run, tmp_path, ca
     assert "ZoomOut needs two meshes" in capsys.readouterr().err
 
 
+def test_zoomout_leaves_a_partial_mesh_alone(quick_run, humans_dir, split, tmp_path):
+    a, b = (_mesh(humans_dir, n) for n in split["test"])
+    keep = a.vertices[a.faces].mean(1)[:, 1] < np.percentile(a.vertices[:, 1], 80)  # the head and shoulders cut off
+    cut = Shape(a.vertices, a.faces[keep], name="cut")
+    res0, _ = Matcher(quick_run["ckpt"], cache_dir=tmp_path).match(cut, b)
+    res, t = Matcher(quick_run["ckpt"], cache_dir=tmp_path, overrides=ZO_SMALL).match(cut, b)
+    assert t["map_refine"].startswith("skipped: the source has an open boundary"), t["map_refine"]
+    np.testing.assert_array_equal(res.p2p_src_to_tgt, res0.p2p_src_to_tgt)
+    # with the check switched off it runs
+    _, t = Matcher(quick_run["ckpt"], cache_dir=tmp_path, overrides=ZO_SMALL + ["infer.zoomout_max_boundary=1e9"]
+                   ).match(cut, b)
+    assert t["map_refine"] == "zoomout"
+
+
 def test_cli_zoomout_on_two_meshes_says_so(files, quick_run, tmp_path, capsys):
     code = _match(files, "mesh0", "mesh1", tmp_path / "map.txt", quick_run["ckpt"], "--zoomout",
                   *[x for s in ZO_SMALL[1:] for x in ("--set", s)])

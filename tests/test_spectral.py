@@ -8,7 +8,7 @@ from ifmatch.data.io import Shape
 from ifmatch.errors import InputError
 from ifmatch.eval.geodesics import GeodesicDistances
 from ifmatch.eval.metrics import geodesic_error
-from ifmatch.spectral import farthest_point_sample, referenced, shape_spectrum, zoomout_map
+from ifmatch.spectral import boundary_ratio, farthest_point_sample, referenced, shape_spectrum, zoomout_map
 
 
 def _blob(subdiv: int = 3) -> tuple[np.ndarray, np.ndarray]:
@@ -104,3 +104,16 @@ def test_farthest_point_sample_is_deterministic_and_spread():
     idx = farthest_point_sample(P, 40)
     np.testing.assert_array_equal(idx, farthest_point_sample(P, 40))
     assert len(set(idx.tolist())) == 40
+
+
+def test_boundary_ratio_tells_a_closed_surface_from_a_cut_one():
+    V, F = _blob(3)
+    assert boundary_ratio(Shape(V, F)) == 0.0
+    assert boundary_ratio(Shape(V * 1000.0, F)) == 0.0
+    # a cap cut off by a plane: the open boundary is the cut's perimeter, scale-free
+    keep = V[F].mean(1)[:, 0] < 0.8
+    cut = boundary_ratio(Shape(V, F[keep]))
+    assert cut > 0.5
+    assert np.isclose(boundary_ratio(Shape(V * 1000.0, F[keep])), cut)
+    with pytest.raises(InputError, match="point cloud"):
+        boundary_ratio(Shape(V))
