@@ -209,3 +209,56 @@ python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/r
 python data_scripts/orientation_decisions.py $OUT/test_default_shipped_s2x500_refine100 \
   --transforms $OW/test/bench/transforms.json --given $OUT/test_canonical_refine100 \
   > $OUT/test_default_shipped_s2x500_refine100/orientation_cost.md
+# the map refined by ZoomOut (--zoomout, i.e. infer.map_refine=zoomout; not in the paper). The fits do not depend
+# on it (their cache keys leave it out), so each run starts from a copy of the matching run's fits.
+with_fits() { mkdir -p $2/fits; [ -d $2/fits/ifmatch ] || cp -r $1/fits/ifmatch $2/fits/; }
+# zoomout_k_init chosen on the validation bodies (orientation given, with the field refinement)
+for K in 10 20 30; do
+  with_fits $OUT/val_canonical_refine100 $OUT/val_canonical_refine100_zoomout_k$K
+  ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+    --variants remeshed --methods ifmatch --canonical --refine --zoomout --set infer.zoomout_k_init=$K \
+    --out $OUT/val_canonical_refine100_zoomout_k$K --no-progress
+  python data_scripts/compare_runs.py $OUT/val_canonical_refine100/results.csv \
+    $OUT/val_canonical_refine100_zoomout_k$K/results.csv --labels "refine,refine+zoomout k_init=$K" \
+    --out $OUT/val_canonical_refine100_zoomout_k${K}_vs_refine100.md
+done
+# then, with k_init 20 (the default), on the test files: the default pipeline, with the field refinement, with
+# both accuracy settings; the orientation given; the closed-world 20 bodies
+T="--benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 --variants remeshed"
+TC="--benchmark data/open_world_canonical/test --clean $OW/test/clean --pairs 48 --eval-points 1000"
+CW="--benchmark data/bench20 --clean data/humans_cpu --variants remeshed --canonical"
+ZO="--methods ifmatch --zoomout --no-progress"
+with_fits $OUT/test_default_shipped_rule_unexplained $OUT/test_default_shipped_zoomout
+ifmatch evaluate $T $ZO --set infer.orient_facing_rule=unexplained --out $OUT/test_default_shipped_zoomout
+with_fits $OUT/test_default_shipped_refine100 $OUT/test_default_shipped_refine100_zoomout
+ifmatch evaluate $T $ZO --refine --out $OUT/test_default_shipped_refine100_zoomout
+with_fits $OUT/test_default_shipped_s2x500_refine100 $OUT/test_default_shipped_s2x500_refine100_zoomout
+ifmatch evaluate $T $ZO --refine --set infer.stage2_steps=500 --out $OUT/test_default_shipped_s2x500_refine100_zoomout
+with_fits $OUT/test_canonical_refine100 $OUT/test_canonical_refine100_zoomout
+ifmatch evaluate $TC --variants remeshed --canonical $ZO --refine --out $OUT/test_canonical_refine100_zoomout
+# one-sided scans (meshes with a cut): with the boundary check off, to show why it is on
+with_fits $OUT/test_canonical_partial_refine100 $OUT/test_canonical_partial_refine100_zoomout_unguarded
+ifmatch evaluate $TC --variants partial --canonical $ZO --refine --set infer.zoomout_max_boundary=1e9 \
+  --out $OUT/test_canonical_partial_refine100_zoomout_unguarded
+with_fits $OUT/closed20_canonical_refine0 $OUT/closed20_canonical_zoomout
+ifmatch evaluate $CW $ZO --out $OUT/closed20_canonical_zoomout
+with_fits $OUT/closed20_canonical_refine100 $OUT/closed20_canonical_refine100_zoomout
+ifmatch evaluate $CW $ZO --refine --out $OUT/closed20_canonical_refine100_zoomout
+cmp_zo() { python data_scripts/compare_runs.py $OUT/$1/results.csv $OUT/$2/results.csv --labels "$3" --out $OUT/$4; }
+cmp_zo test_default_shipped_rule_unexplained test_default_shipped_zoomout "default,zoomout" \
+  test_default_shipped_zoomout_vs_default.md
+cmp_zo test_default_shipped_refine100 test_default_shipped_refine100_zoomout "refine,refine+zoomout" \
+  test_default_shipped_refine100_zoomout_vs_refine100.md
+cmp_zo test_default_shipped_s2x500_refine100 test_default_shipped_s2x500_refine100_zoomout \
+  "stage2_steps=500+refine,stage2_steps=500+refine+zoomout" test_default_shipped_s2x500_refine100_zoomout_vs_s2x500_refine100.md
+cmp_zo test_default_shipped_rule_unexplained test_default_shipped_s2x500_refine100_zoomout \
+  "default,stage2_steps=500+refine+zoomout" test_default_shipped_s2x500_refine100_zoomout_vs_default.md
+cmp_zo test_canonical_refine100 test_canonical_refine100_zoomout "refine,refine+zoomout" \
+  test_canonical_refine100_zoomout_vs_refine100.md
+cmp_zo test_canonical_partial_refine100 test_canonical_partial_refine100_zoomout_unguarded \
+  "refine,refine+zoomout (no boundary check)" test_canonical_partial_refine100_zoomout_unguarded_vs_refine100.md
+cmp_zo closed20_canonical_refine0 closed20_canonical_zoomout "default,zoomout" closed20_canonical_zoomout_vs_default.md
+cmp_zo closed20_canonical_refine100 closed20_canonical_refine100_zoomout "refine,refine+zoomout" \
+  closed20_canonical_refine100_zoomout_vs_refine100.md
+cmp_zo closed20_canonical_refine0 closed20_canonical_refine100_zoomout "default,refine+zoomout" \
+  closed20_canonical_refine100_zoomout_vs_default.md

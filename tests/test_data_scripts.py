@@ -110,7 +110,8 @@ def _recipe_commands_parse(script: str, values: dict[str, str]) -> int:
         if not line.startswith("ifmatch "):
             continue
         line = re.sub(r'"\$\{[A-Z]+\[@\]\}"', "", line)  # "${SETS[@]}", "${R[@]}": empty for the default
-        line = re.sub(r"\$\{?([A-Za-z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
+        for _ in range(3):  # a value may hold other variables (T="--benchmark $OW/test/bench ...")
+            line = re.sub(r"\$\{?([A-Za-z]+)\}?", lambda m: values.get(m.group(1), m.group(0)), line)
         argv = shlex.split(line, comments=True)
         assert not any("$" in a for a in argv), line
         try:
