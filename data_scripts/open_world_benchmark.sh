@@ -240,6 +240,9 @@ ifmatch evaluate $TC --variants remeshed --canonical $ZO --refine --out $OUT/tes
 with_fits $OUT/test_canonical_partial_refine100 $OUT/test_canonical_partial_refine100_zoomout_unguarded
 ifmatch evaluate $TC --variants partial --canonical $ZO --refine --set infer.zoomout_max_boundary=1e9 \
   --out $OUT/test_canonical_partial_refine100_zoomout_unguarded
+# ... and with it (the default): every one-sided pair skipped, the maps of the run without --zoomout
+with_fits $OUT/test_canonical_partial_refine100 $OUT/test_canonical_partial_refine100_zoomout
+ifmatch evaluate $TC --variants partial --canonical $ZO --refine --out $OUT/test_canonical_partial_refine100_zoomout
 with_fits $OUT/closed20_canonical_refine0 $OUT/closed20_canonical_zoomout
 ifmatch evaluate $CW $ZO --out $OUT/closed20_canonical_zoomout
 with_fits $OUT/closed20_canonical_refine100 $OUT/closed20_canonical_refine100_zoomout
