@@ -265,3 +265,10 @@ cmp_zo closed20_canonical_refine100 closed20_canonical_refine100_zoomout "refine
   closed20_canonical_refine100_zoomout_vs_refine100.md
 cmp_zo closed20_canonical_refine0 closed20_canonical_refine100_zoomout "default,refine+zoomout" \
   closed20_canonical_refine100_zoomout_vs_default.md
+# the three settings together on the validation files (default pipeline: orientation decided per file)
+sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch --refine --zoomout --set infer.stage2_steps=500 \
+  --out $OUT/val_default_shipped_s2x500_refine100_zoomout --no-progress
+python data_scripts/orientation_decisions.py $OUT/val_default_shipped_s2x500_refine100_zoomout \
+  --transforms $OW/val/bench/transforms.json --given $OUT/val_canonical_refine100_zoomout_k20 \
+  > $OUT/val_default_shipped_s2x500_refine100_zoomout/orientation_cost.md
