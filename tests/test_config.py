@@ -223,7 +223,8 @@ def test_map_refine_settings_are_checked_and_hash_neutral_when_off():
         assert HASH_NEUTRAL[("infer", k)] == getattr(a.infer, k)
     assert config_hash(apply_overrides(a, ["infer.map_refine=zoomout"])) != config_hash(a)
     for bad, match in (("infer.map_refine=icp", "map_refine"), ("infer.zoomout_k_init=0", "zoomout_k_init"),
-                       ("infer.zoomout_k_final=10", "zoomout_k_final"), ("infer.zoomout_samples=100", "zoomout_samples"),
+                       ("infer.zoomout_k_final=10", "zoomout_k_final"),
+                       ("infer.zoomout_samples=100", "zoomout_samples"),
                        ("infer.zoomout_max_boundary=-1", "zoomout_max_boundary")):
         with pytest.raises(InputError, match=match):
             apply_overrides(a, [bad])

@@ -695,7 +695,8 @@ def add_cli(subparsers: Any) -> None:
                    + " ".join(REFINE_OVERRIDES) + "; --set applies after it)")
     p.add_argument("--zoomout", action="store_true",
                    help="the learned matchers' mesh-to-mesh maps are refined by ZoomOut (not in the paper; "
-                   + " ".join(ZOOMOUT_OVERRIDES) + "; pairs with a point cloud or a partial mesh keep the template map)")
+                   + " ".join(ZOOMOUT_OVERRIDES) + "; pairs with a point cloud or a partial mesh keep the template "
+                   "map)")
     p.add_argument("--fresh", action="store_true",
                    help="recompute every pair even if OUT/pairs holds it from an earlier run (fits in OUT/fits "
                    "are still reused: their cache key covers the checkpoint and config)")
