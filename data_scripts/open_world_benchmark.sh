@@ -213,7 +213,7 @@ python data_scripts/orientation_decisions.py $OUT/test_default_shipped_s2x500_re
 # on it (their cache keys leave it out), so each run starts from a copy of the matching run's fits.
 with_fits() { mkdir -p $2/fits; [ -d $2/fits/ifmatch ] || cp -r $1/fits/ifmatch $2/fits/; }
 # zoomout_k_init chosen on the validation bodies (orientation given, with the field refinement)
-for K in 10 20 30; do
+for K in 10 15 20 25 30; do
   with_fits $OUT/val_canonical_refine100 $OUT/val_canonical_refine100_zoomout_k$K
   ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean --pairs 24 --eval-points 1000 \
     --variants remeshed --methods ifmatch --canonical --refine --zoomout --set infer.zoomout_k_init=$K \
@@ -222,6 +222,9 @@ for K in 10 20 30; do
     $OUT/val_canonical_refine100_zoomout_k$K/results.csv --labels "refine,refine+zoomout k_init=$K" \
     --out $OUT/val_canonical_refine100_zoomout_k${K}_vs_refine100.md
 done
+python data_scripts/compare_runs.py $OUT/val_canonical_refine100_zoomout_k20/results.csv \
+  $OUT/val_canonical_refine100_zoomout_k15/results.csv --labels "k_init=20,k_init=15" \
+  --out $OUT/val_canonical_refine100_zoomout_k15_vs_k20.md
 # then, with k_init 20 (the default), on the test files: the default pipeline, with the field refinement, with
 # both accuracy settings; the orientation given; the closed-world 20 bodies
 T="--benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 --variants remeshed"
