@@ -760,6 +760,19 @@ def test_cli_fits_go_to_a_cache_under_out_and_a_rerun_refits_nothing(bench, tmp_
         M.Matcher.match = real
     assert calls == [] and fits() == first
     assert "3 rows reused" in capsys.readouterr().out
+    # --zoomout acts on the maps only: from a copy of the fits it refits nothing, and each row says it ran
+    import shutil
+
+    out2 = tmp_path / "out_zoomout"
+    shutil.copytree(out / "fits", out2 / "fits")
+    argv2 = [a if a != str(out) else str(out2) for a in argv] + [
+        "--zoomout", "--set", "infer.zoomout_k_init=10", "--set", "infer.zoomout_k_final=30",
+        "--set", "infer.zoomout_samples=500"]
+    args = _parser().parse_args(argv2)
+    assert args.func(args) == 0
+    assert sorted(p.name for p in (out2 / "fits").rglob("*.npz")) == sorted(p.name for p in first)
+    rows = json.loads((out2 / "results.json").read_text())["rows"]
+    assert rows and all(json.loads(r["method_timings"])["map_refine"] == "zoomout" for r in rows)
 
 
 @pytest.mark.slow
