@@ -10,22 +10,7 @@ from ifmatch.errors import InputError
 from ifmatch.eval.geodesics import GeodesicDistances
 from ifmatch.data.io import Shape
 from ifmatch.eval.metrics import geodesic_error
-
-
-def _asymmetric_blob(subdiv: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """An ellipsoid with three unequal axes and two bumps at generic places: no intrinsic symmetry."""
-    m = trimesh.creation.icosphere(subdiv)
-    v = m.vertices
-    r = (1.0 + 0.25 * np.exp(-8 * np.sum((v - [0.6, 0.5, 0.6]) ** 2, 1))
-         + 0.15 * np.exp(-6 * np.sum((v - [-0.7, 0.2, -0.3]) ** 2, 1)))
-    return v * r[:, None] * [1.6, 1.0, 0.7], np.asarray(m.faces)
-
-
-def _permuted(V, F, seed):
-    """The same mesh with vertices in another order: returns (V2, F2, p2p_src_to_tgt ground truth)."""
-    perm = np.random.default_rng(seed).permutation(len(V))  # new vertex j = old vertex perm[j]
-    inv = np.argsort(perm)  # old vertex i -> new vertex inv[i]
-    return V[perm], inv[F], inv
+from _meshes import asymmetric_blob, permuted
 
 
 def _bend(V, radius):
@@ -35,24 +20,24 @@ def _bend(V, radius):
 
 
 def test_euclidean_nn_recovers_a_permutation():
-    V, F = _asymmetric_blob(3)
-    V2, F2, gt = _permuted(V, F, 0)
+    V, F = asymmetric_blob(3)
+    V2, F2, gt = permuted(V, F, 0)
     p2p = euclidean_nn(Shape(V, F), Shape(V2, F2))
     assert p2p.dtype == np.int64 and p2p.shape == (len(V),)
     np.testing.assert_array_equal(p2p, gt)
 
 
 def test_euclidean_nn_normalises_each_shape_and_takes_clouds():
-    V, F = _asymmetric_blob(2)
-    V2, _, gt = _permuted(V, F, 1)
+    V, F = asymmetric_blob(2)
+    V2, _, gt = permuted(V, F, 1)
     # scaled and moved copy, given as a cloud: normalisation undoes the similarity
     p2p = euclidean_nn(Shape(V, F), Shape(3.0 * V2 + [5.0, -2.0, 1.0]))
     np.testing.assert_array_equal(p2p, gt)
 
 
 def test_zoomout_on_a_rigidly_moved_permuted_copy():
-    V, F = _asymmetric_blob(3)
-    V2, F2, gt = _permuted(V, F, 2)
+    V, F = asymmetric_blob(3)
+    V2, F2, gt = permuted(V, F, 2)
     R = Rotation.from_euler("xyz", [30, 50, 10], degrees=True).as_matrix()
     V2 = V2 @ R.T + [0.3, 1.0, 2.0]  # extrinsic changes: the intrinsic method must not care
     timings: dict = {}
@@ -80,10 +65,10 @@ def test_farthest_point_sample_is_spread_and_deterministic():
 
 
 def test_zoomout_on_a_bent_rotated_copy_beats_euclidean_nn():
-    V, F = _asymmetric_blob(3)
+    V, F = asymmetric_blob(3)
     R = Rotation.from_euler("xyz", [0, 0, 60], degrees=True).as_matrix()
     Vb = _bend(V, 5.0) @ R.T  # a mild, nearly isometric bend (+-20% stretch at the surface), then a turn
-    V2, F2, gt = _permuted(Vb, F, 3)
+    V2, F2, gt = permuted(Vb, F, 3)
     src, tgt = Shape(V, F), Shape(V2, F2)
     g = GeodesicDistances(V2, F2)
     zo = geodesic_error(zoomout(src, tgt), gt, g).mean_x100
@@ -93,7 +78,7 @@ def test_zoomout_on_a_bent_rotated_copy_beats_euclidean_nn():
 
 
 def test_zoomout_handles_isolated_vertices_and_small_sizes():
-    V, F = _asymmetric_blob(3)
+    V, F = asymmetric_blob(3)
     extra = np.array([[5.0, 5.0, 5.0]])
     src = Shape(np.vstack([V, extra]), F)  # vertex len(V) is used by no face
     tgt = Shape(V, F)
@@ -104,7 +89,7 @@ def test_zoomout_handles_isolated_vertices_and_small_sizes():
 
 
 def test_zoomout_refuses_point_clouds_and_bad_options():
-    V, F = _asymmetric_blob(2)
+    V, F = asymmetric_blob(2)
     mesh, cloud = Shape(V, F), Shape(V)
     with pytest.raises(InputError, match="point cloud"):
         zoomout(cloud, mesh)

@@ -8,22 +8,8 @@ from ifmatch.data.io import Shape
 from ifmatch.errors import InputError
 from ifmatch.eval.geodesics import GeodesicDistances
 from ifmatch.eval.metrics import geodesic_error
+from _meshes import asymmetric_blob, permuted
 from ifmatch.spectral import boundary_ratio, farthest_point_sample, referenced, shape_spectrum, zoomout_map
-
-
-def _blob(subdiv: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """An ellipsoid with three unequal axes and two bumps at generic places (no intrinsic symmetry)."""
-    m = trimesh.creation.icosphere(subdiv)
-    v = m.vertices
-    r = (1.0 + 0.25 * np.exp(-8 * np.sum((v - [0.6, 0.5, 0.6]) ** 2, 1))
-         + 0.15 * np.exp(-6 * np.sum((v - [-0.7, 0.2, -0.3]) ** 2, 1)))
-    return v * r[:, None] * [1.6, 1.0, 0.7], np.asarray(m.faces)
-
-
-def _permuted(V, F, seed):
-    perm = np.random.default_rng(seed).permutation(len(V))  # new vertex j = old vertex perm[j]
-    inv = np.argsort(perm)
-    return V[perm], inv[F], inv
 
 
 def _scrambled(gt, V_tgt, F_tgt, share, seed):
@@ -41,8 +27,8 @@ def _scrambled(gt, V_tgt, F_tgt, share, seed):
 
 
 def test_zoomout_map_reduces_local_noise_of_a_map():
-    V, F = _blob(3)
-    V2, F2, gt = _permuted(V, F, 0)
+    V, F = asymmetric_blob(3)
+    V2, F2, gt = permuted(V, F, 0)
     noisy = _scrambled(gt, V2, F2, 0.4, 1)
     geo = GeodesicDistances(V2, F2)
     before = geodesic_error(noisy, gt, geo).mean_x100
@@ -54,8 +40,8 @@ def test_zoomout_map_reduces_local_noise_of_a_map():
 
 
 def test_zoomout_map_keeps_a_correct_map_and_runs_on_samples():
-    V, F = _blob(3)
-    V2, F2, gt = _permuted(V, F, 2)
+    V, F = asymmetric_blob(3)
+    V2, F2, gt = permuted(V, F, 2)
     geo = GeodesicDistances(V2, F2)
     p2p = zoomout_map(Shape(V, F), Shape(V2, F2), gt, k_init=20, k_final=60, samples=300)
     assert geodesic_error(p2p, gt, geo).mean_x100 < 1.0
@@ -68,7 +54,7 @@ def test_zoomout_map_keeps_a_correct_map_and_runs_on_samples():
 
 
 def test_zoomout_map_isolated_vertices_keep_their_entry_and_are_never_targets():
-    V, F = _blob(2)
+    V, F = asymmetric_blob(2)
     V_src = np.vstack([V, [[5.0, 5.0, 5.0]]])  # one isolated source vertex
     V_tgt = np.vstack([V, [[9.0, 9.0, 9.0]]])  # one isolated target vertex
     init = np.arange(len(V_src))
@@ -79,7 +65,7 @@ def test_zoomout_map_isolated_vertices_keep_their_entry_and_are_never_targets():
 
 
 def test_zoomout_map_errors():
-    V, F = _blob(2)
+    V, F = asymmetric_blob(2)
     mesh, cloud = Shape(V, F, name="m"), Shape(V, name="c")
     ident = np.arange(len(V))
     with pytest.raises(InputError, match="point cloud"):
@@ -107,7 +93,7 @@ def test_farthest_point_sample_is_deterministic_and_spread():
 
 
 def test_boundary_ratio_tells_a_closed_surface_from_a_cut_one():
-    V, F = _blob(3)
+    V, F = asymmetric_blob(3)
     assert boundary_ratio(Shape(V, F)) == 0.0
     assert boundary_ratio(Shape(V * 1000.0, F)) == 0.0
     # a cap cut off by a plane: the open boundary is the cut's perimeter, scale-free
