@@ -368,6 +368,11 @@ class InferConfig:
     # Chosen on the open-world validation bodies (shipped model, default pipeline): meshes back to front 3 -> 2
     # of 12 with the unexplained share; clouds 1 and 1 (a tie: clouds keep the first rule)
     orient_facing_rule: str = "auto"
+    # which frames the facing check fits in full beside the decided one (ifmatch.orient.FACING_CANDIDATES):
+    # "turned", the decided frame turned by 180 degrees about up; "survivors", also the search's other round-2
+    # survivors, a survivor within 40 degrees of the turned frame standing in for it (one more full fit when
+    # round 2 kept three frames far apart)
+    orient_facing_candidates: str = "turned"
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
     # bodies: docs/results/orientation/table.md)
@@ -392,6 +397,7 @@ class InferConfig:
             raise InputError(f"infer.zoomout_samples ({self.zoomout_samples}) must exceed infer.zoomout_k_final "
                              f"({self.zoomout_k_final})")
         _check_choice("infer", "orient_facing_rule", self.orient_facing_rule, ("auto", "chamfer", "unexplained"))
+        _check_choice("infer", "orient_facing_candidates", self.orient_facing_candidates, ("turned", "survivors"))
         if self.orient_up is not None:
             _check_choice("infer", "orient_up", str(self.orient_up).lower().lstrip("+"), ORIENT_AXES)
         _check_positive("infer", self, ("stage1_steps", "stage2_steps", "patience", "min_delta", "latent_weight",

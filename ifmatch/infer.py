@@ -119,7 +119,8 @@ def inference_config(cfg, overrides: Sequence[str] = ()):
 #: Inference settings added after fits were first cached, and the value at which each behaves as before it
 #: existed: left out of a fit's cache key at that value (so that those fits are found again).
 KEY_NEUTRAL_SETTINGS = {"race_steps": 0, "stage2_target_points": 0, "orient_facing_rule": "chamfer", "seed": 0,
-                        "refine_steps": 0, "refine_lr": 1e-4, "refine_weight": 1e-3, "refine_points": 500}
+                        "refine_steps": 0, "refine_lr": 1e-4, "refine_weight": 1e-3, "refine_points": 500,
+                        "orient_facing_candidates": "turned"}
 
 #: Inference settings that act on the map after the fits (:mod:`ifmatch.match`): never part of a fit's key.
 MAP_ONLY_SETTINGS = ("map_refine", "zoomout_k_init", "zoomout_k_final", "zoomout_samples", "zoomout_max_boundary")
@@ -615,19 +616,22 @@ class Fitter:
         best = self._fit_in_frame(inp, decision)
         facing, tpl = None, None
         if decision.how == "search" and self.cfg.infer.orient_facing_check:
-            # front/back is the search's main failure: fit the facing turned by 180 degrees in full as well and
-            # keep the better fit by infer.orient_facing_rule (each frame has its own normalisation, so the
-            # Chamfer is compared in file units and the unexplained share relative to the shape's size)
-            turned = orient.turned_decision(decision, np.asarray(shape.vertices, np.float64))
-            other = self._fit_in_frame(self.prepare(shape, seed), turned)
-            timings = {k: best.timings[k] + other.timings[k] for k in best.timings}  # both fits' cost
-            tpls = [self.template_in_input_frame(f.inp, f.latent, f.rotation) for f in (best, other)]
-            scores = [best.file_score, other.file_score]
-            unexplained = [self._unexplained(f.inp, t) for f, t in zip((best, other), tpls)]
+            # front/back is the search's main failure: fit the facing turned by 180 degrees (or, with
+            # infer.orient_facing_candidates=survivors, the search's other survivors) in full as well and keep the
+            # best fit by infer.orient_facing_rule (each frame has its own normalisation, so the Chamfer is
+            # compared in file units and the unexplained share relative to the shape's size)
+            v = np.asarray(shape.vertices, np.float64)
+            cands = orient.facing_candidates(decision, v, self.cfg.infer.orient_facing_candidates)
+            fits = [best] + [self._fit_in_frame(self.prepare(shape, seed), d) for _, d in cands]
+            labels = ["search"] + [name for name, _ in cands]
+            timings = {k: sum(f.timings[k] for f in fits) for k in best.timings}  # every fit's cost
+            tpls = [self.template_in_input_frame(f.inp, f.latent, f.rotation) for f in fits]
+            scores = [f.file_score for f in fits]
+            unexplained = [self._unexplained(f.inp, t) for f, t in zip(fits, tpls)]
             rule = orient.resolve_facing_rule(self.cfg.infer.orient_facing_rule, shape.is_mesh)
-            keep_turned = orient.facing_keeps_turned(scores, unexplained, rule)
-            best, tpl = replace(other if keep_turned else best, timings=timings), tpls[int(keep_turned)]
-            facing = {"kept": "turned" if keep_turned else "search", "file_scores": scores,
+            keep = orient.facing_choice(scores, unexplained, rule)
+            best, tpl = replace(fits[keep], timings=timings), tpls[keep]
+            facing = {"kept": labels[keep], "labels": labels, "file_scores": scores,
                       "unexplained": unexplained, "rule": rule}
         inp, R = best.inp, best.rotation
         if tpl is None:

@@ -185,9 +185,10 @@ def row_quality(fit) -> dict:
     fc = o.get("facing_check")
     if fc:
         extra["facing_kept"] = fc["kept"]
-        for i, side in enumerate(("search", "turned")):  # both facings' figures: any rule can be replayed
+        # every checked frame's figures (search, turned, survivor1, ...): any rule can be replayed
+        for i, side in enumerate(fc.get("labels", ("search", "turned"))):
             for name, key in (("chamfer", "file_scores"), ("unexplained", "unexplained")):
-                if key in fc:
+                if key in fc and i < len(fc[key]):
                     extra[f"facing_{name}_{side}"] = fc[key][i]
     return {**fit.quality, **extra, "rotation": " ".join(f"{x:.6f}" for x in np.asarray(fit.rotation).ravel())}
 
@@ -203,15 +204,20 @@ def describe_fit(who: str, fit) -> str:
             f"{o['unit']} (height {o['height']:.4g}), offset ({off})")
     fc = o.get("facing_check")
     if fc:
-        line += (f"; facing checked by a second full fit turned 180 deg: kept the "
-                 f"{'turned' if fc['kept'] == 'turned' else 'searched'} facing")
+        labels = list(fc.get("labels", ("search", "turned")))
+        names = {"search": "searched", "turned": "turned"}
+        if labels == ["search", "turned"]:
+            line += "; facing checked by a second full fit turned 180 deg: kept the "
+        else:
+            line += f"; facing checked by {len(labels) - 1} more full fits ({', '.join(labels[1:])}): kept the "
+        line += f"{names.get(fc['kept'], fc['kept'])} {'facing' if fc['kept'] in names else 'frame'}"
         rule = fc.get("rule")
-        if rule == "unexplained" and len(fc.get("unexplained", ())) == 2:
-            a, b = (100 * float(x) for x in fc["unexplained"])
-            line += f" (points unexplained: {a:.1f}% searched, {b:.1f}% turned)"
-        elif rule == "chamfer" and len(fc.get("file_scores", ())) == 2:
-            a, b = (float(x) for x in fc["file_scores"])
-            line += f" (final Chamfer in file units: {a:.4g} searched, {b:.4g} turned)"
+        figs = fc.get("unexplained", ()) if rule == "unexplained" else fc.get("file_scores", ())
+        if rule in ("unexplained", "chamfer") and len(figs) == len(labels):
+            parts = [(f"{100 * float(x):.1f}%" if rule == "unexplained" else f"{float(x):.4g}") + f" {names.get(n, n)}"
+                     for x, n in zip(figs, labels)]
+            what = "points unexplained" if rule == "unexplained" else "final Chamfer in file units"
+            line += f" ({what}: {', '.join(parts)})"
     if q:
         line += (f"; fit quality: chamfer {q['chamfer_rel']:.4f} of the radius, {100 * q['unexplained']:.1f}% of "
                  f"points unexplained" + (f", orientation margin {q['margin']:.2f}" if np.isfinite(q["margin"]) else ""))

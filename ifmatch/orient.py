@@ -44,7 +44,8 @@ from .errors import InputError
 
 __all__ = ["AXES", "axis_vector", "up_to_y", "yaw_rotation", "hypotheses", "frame_normalisation",
            "coarse_scores", "fit_energies", "rule_score", "refine", "decide", "Decision", "describe",
-           "rotation_angle_deg", "fit_quality", "is_poor", "RULES", "turned_decision"]
+           "rotation_angle_deg", "fit_quality", "is_poor", "RULES", "turned_decision", "facing_choice",
+           "facing_candidates", "FACING_CANDIDATES"]
 
 AXES = ORIENT_AXES
 #: a scoring rule: weights of the terms of :func:`fit_energies` in :func:`rule_score`
@@ -453,7 +454,8 @@ class Decision:
     rotation : (3, 3) input frame -> canonical; normalisation : the input's normalisation in that frame;
     how : "search", "given" (``--up`` / ``--yaw``) or "canonical"; scores : per refined hypothesis, its
     up direction, yaw, coarse Chamfer, energies and rule score; margin : second-best minus best rule score
-    (NaN with a single hypothesis); seconds : time spent deciding.
+    (NaN with a single hypothesis); seconds : time spent deciding; alternatives : (3, 3) rotations of the
+    search's other round-2 survivors, best first (``infer.orient_facing_candidates=survivors`` fits them in full).
     """
 
     rotation: np.ndarray
@@ -462,6 +464,7 @@ class Decision:
     scores: list = field(default_factory=list)
     margin: float = float("nan")
     seconds: float = 0.0
+    alternatives: list = field(default_factory=list)
 
 
 def turned_decision(decision: Decision, vertices: np.ndarray) -> Decision:
@@ -487,18 +490,58 @@ def resolve_facing_rule(rule: str, is_mesh: bool) -> str:
     return rule
 
 
-def facing_keeps_turned(file_scores: list[float], unexplained: list[float], rule: str = "chamfer") -> bool:
-    """Whether the facing check keeps the turned fit (index 1) over the decided one (index 0).
+def facing_choice(file_scores: list[float], unexplained: list[float], rule: str = "chamfer") -> int:
+    """Which of the facing check's full fits to keep (index 0: the search's decision; the others its
+    alternatives, :func:`facing_candidates`).
 
-    ``"chamfer"``: the lower final Chamfer in file units. ``"unexplained"``: the lower share of input points the
+    ``"chamfer"``: the lowest final Chamfer in file units. ``"unexplained"``: the lowest share of input points the
     fitted template leaves unexplained (farther than ``infer.outlier_threshold``), ties broken by the Chamfer.
-    ``"auto"`` must be resolved first (:func:`resolve_facing_rule`).
+    ``"auto"`` must be resolved first (:func:`resolve_facing_rule`). A tie keeps the earlier fit.
     """
     if rule not in ("chamfer", "unexplained"):
         raise InputError(f"facing rule must be 'chamfer' or 'unexplained' (resolve 'auto' first), got {rule!r}")
-    if rule == "unexplained":
-        return (unexplained[1], file_scores[1]) < (unexplained[0], file_scores[0])
-    return file_scores[1] < file_scores[0]
+    if len(file_scores) != len(unexplained) or not file_scores:
+        raise InputError(f"facing check: {len(file_scores)} Chamfer figures for {len(unexplained)} shares")
+    keys = [(u, c) if rule == "unexplained" else (c,) for u, c in zip(unexplained, file_scores)]
+    return min(range(len(keys)), key=lambda i: (keys[i], i))
+
+
+def facing_keeps_turned(file_scores: list[float], unexplained: list[float], rule: str = "chamfer") -> bool:
+    """Whether the facing check keeps the turned fit (index 1) over the decided one (index 0)
+    (:func:`facing_choice` of two fits)."""
+    return facing_choice(file_scores[:2], unexplained[:2], rule) == 1
+
+
+#: Which frames the facing check fits in full beside the decided one (``infer.orient_facing_candidates``).
+FACING_CANDIDATES = ("turned", "survivors")
+
+
+def facing_candidates(decision: Decision, vertices: np.ndarray, mode: str = "turned",
+                      min_angle: float = 40.0) -> list[tuple[str, Decision]]:
+    """The frames the facing check fits in full beside ``decision``, each with its label.
+
+    ``"turned"``: the decided frame turned by 180 degrees about up (:func:`turned_decision`). ``"survivors"``:
+    the search's other round-2 survivors (``decision.alternatives``, labelled ``survivor1``, ...), and the
+    turned frame unless a survivor lies within ``min_angle`` degrees of it (then that survivor, whose short fit
+    the search already preferred, stands for the turned facing). A survivor within ``min_angle`` of the decision
+    itself is left out.
+    """
+    if mode not in FACING_CANDIDATES:
+        raise InputError(f"infer.orient_facing_candidates must be one of {list(FACING_CANDIDATES)}, got {mode!r}")
+    turned = turned_decision(decision, vertices)
+    if mode == "turned":
+        return [("turned", turned)]
+    v = np.asarray(vertices, np.float64)
+    out: list[tuple[str, Decision]] = []
+    for k, R in enumerate(decision.alternatives, start=1):
+        R = np.asarray(R, np.float64)
+        if rotation_angle_deg(R @ np.asarray(decision.rotation).T) < min_angle:
+            continue
+        out.append((f"survivor{k}", Decision(R, frame_normalisation(v, R), decision.how, scores=decision.scores,
+                                             margin=decision.margin, seconds=0.0)))
+    if all(rotation_angle_deg(d.rotation @ turned.rotation.T) >= min_angle for _, d in out):
+        out.insert(0, ("turned", turned))
+    return out
 
 
 def given_rotation(points: np.ndarray, up: str | None, yaw: float | None) -> np.ndarray:
@@ -535,8 +578,9 @@ def decide(fitter, inp, rng: np.random.Generator) -> Decision:
     margin = refined[order[1]]["score"] - best["score"] if len(order) > 1 else float("nan")
     scores = [{"up": [round(float(a), 4) for a in r["up"]], "up_name": r["up_name"], "yaw": r["yaw"],
                "coarse": r["coarse"], "round": r["round"], "score": r["score"], **r["energies"]} for r in refined]
+    alternatives = [np.asarray(refined[j]["rotation"], np.float64) for j in order[1:]]
     return Decision(R, frame_normalisation(v, R), "search", scores=scores, margin=float(margin),
-                    seconds=time.perf_counter() - t0)
+                    seconds=time.perf_counter() - t0, alternatives=alternatives)
 
 
 # ----------------------------------------------------------------------------------------------------------
