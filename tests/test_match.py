@@ -284,6 +284,12 @@ def test_describe_fit_names_the_facing_checks_evidence():
                                                   quality=q))
     assert "(final Chamfer in file units: 12.5 searched, 9.75 turned)" in line
     assert "facing checked" not in describe_fit("target", SimpleNamespace(orientation=o, quality=q))
+    # infer.orient_facing_candidates=survivors: every checked frame is named with its figure
+    fc3 = {"kept": "survivor1", "labels": ["search", "turned", "survivor1"], "file_scores": [3.0, 2.0, 1.0],
+           "unexplained": [0.3, 0.2, 0.1], "rule": "unexplained"}
+    line = describe_fit("source", SimpleNamespace(orientation={**o, "facing_check": fc3}, quality=q))
+    assert "checked by 2 more full fits (turned, survivor1): kept the survivor1 frame" in line
+    assert "(points unexplained: 30.0% searched, 20.0% turned, 10.0% survivor1)" in line
 
 
 # ----------------------------------------------------------------------------------------------------------

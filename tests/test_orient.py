@@ -312,6 +312,93 @@ def test_facing_rules():
         orient.resolve_facing_rule("votes", True)
 
 
+def test_facing_choice_is_the_argmin_of_the_rule_over_every_checked_fit():
+    assert orient.facing_choice([3.0, 2.0, 1.0], [0.1, 0.2, 0.3]) == 2  # chamfer
+    assert orient.facing_choice([3.0, 2.0, 1.0], [0.1, 0.2, 0.3], "unexplained") == 0
+    assert orient.facing_choice([3.0, 2.0, 1.0], [0.2, 0.1, 0.1], "unexplained") == 2  # tie: the Chamfer
+    assert orient.facing_choice([1.0, 1.0, 1.0], [0.1, 0.1, 0.1], "unexplained") == 0  # full tie: the first
+    assert orient.facing_choice([1.0], [0.5]) == 0
+    with pytest.raises(InputError, match="2 Chamfer figures for 3"):
+        orient.facing_choice([1.0, 2.0], [0.1, 0.2, 0.3])
+    with pytest.raises(InputError, match="resolve 'auto' first"):
+        orient.facing_choice([1.0, 2.0], [0.1, 0.2], "auto")
+
+
+def _survivor_decision(v, alternatives):
+    R = orient.yaw_rotation(40) @ orient.up_to_y(np.array([0, 0, 1.0]))
+    alts = [orient.yaw_rotation(a) @ R for a in alternatives]  # the survivors: yaws relative to the decision
+    return orient.Decision(R, orient.frame_normalisation(v, R), "search", alternatives=alts), R
+
+
+@pytest.mark.parametrize("alternatives, expect", [
+    ((), ["turned"]),
+    ((90.0,), ["turned", "survivor1"]),  # far from both: one more frame
+    ((200.0,), ["survivor1"]),  # 20 deg from the turned frame: the survivor stands in for it
+    ((20.0, 270.0), ["turned", "survivor2"]),  # survivor 1 is the decision's own neighbourhood: left out
+])
+def test_facing_candidates_of_the_survivors(alternatives, expect):
+    v = np.random.default_rng(0).normal(size=(300, 3)) * [1, 3, 0.5] + [4, 0, -2]
+    d, R = _survivor_decision(v, alternatives)
+    got = orient.facing_candidates(d, v, "survivors")
+    assert [name for name, _ in got] == expect
+    for name, c in got:
+        k = 180.0 if name == "turned" else alternatives[int(name[len("survivor"):]) - 1]
+        np.testing.assert_allclose(c.rotation, orient.yaw_rotation(k) @ R, atol=1e-12)
+        ref = orient.frame_normalisation(v, c.rotation)  # each frame with its own normalisation
+        np.testing.assert_allclose(c.normalisation.centre, ref.centre)
+        assert c.normalisation.scale == ref.scale and c.how == "search"
+    # "turned" (the default) ignores the survivors
+    assert [name for name, _ in orient.facing_candidates(d, v, "turned")] == ["turned"]
+    with pytest.raises(InputError, match="orient_facing_candidates"):
+        orient.facing_candidates(d, v, "all")
+
+
+def test_decide_hands_the_other_survivors_on_best_first(loaded, body):
+    model, cfg, tpl = loaded
+    quick = ["infer.orient=search", "infer.orient_yaws=4", "infer.orient_principal=false", "infer.orient_refine=3",
+             "infer.orient_first_steps=2", "infer.orient_steps=2", "infer.orient_keep=2"]
+    f = Fitter(model, apply_overrides(cfg, quick), tpl)
+    d = orient.decide(f, f.prepare(body, 0), np.random.default_rng(0))
+    assert len(d.alternatives) == len(d.scores) - 1 >= 1
+    ranked = sorted(d.scores, key=lambda s: s["score"])
+    for R, s in zip(d.alternatives, ranked[1:]):  # each alternative is the hypothesis of its score row
+        expect = orient.yaw_rotation(s["yaw"]) @ orient.up_to_y(np.asarray(s["up"]))
+        np.testing.assert_allclose(R, expect, atol=1e-3)
+
+
+def test_facing_check_with_survivors_fits_each_frame_and_keeps_the_rules_choice(loaded, body, monkeypatch):
+    model, cfg, tpl = loaded
+    R = orient.yaw_rotation(180.0)
+    v = np.asarray(body.vertices, np.float64)
+
+    def decide(fitter, inp, rng):  # a search whose round 2 kept a second frame, 90 degrees away
+        return orient.Decision(R, orient.frame_normalisation(v, R), "search", margin=0.5,
+                               alternatives=[orient.yaw_rotation(90.0) @ R])
+    monkeypatch.setattr(orient, "decide", decide)
+    fast = ["infer.stage1_steps=3", "infer.stage2_steps=5", "infer.n_restarts=1"]
+    cfg3 = apply_overrides(cfg, fast + ["infer.orient_facing_candidates=survivors"])
+    on = Fitter(model, cfg3, tpl).fit(body, use_cache=False)
+    fc = on.orientation["facing_check"]
+    assert fc["labels"] == ["search", "turned", "survivor1"] and len(fc["file_scores"]) == len(fc["unexplained"]) == 3
+    k = orient.facing_choice(fc["file_scores"], fc["unexplained"], fc["rule"])
+    assert fc["kept"] == fc["labels"][k]
+    frames = [R, orient.yaw_rotation(180.0) @ R, orient.yaw_rotation(90.0) @ R]
+    np.testing.assert_allclose(on.rotation, frames[k], atol=1e-9)
+    assert math.isclose(on.quality["unexplained"], fc["unexplained"][k], rel_tol=1e-12)
+    from ifmatch.match import row_quality  # the benchmark rows carry every checked frame's figures
+    row = row_quality(on)
+    assert row["facing_kept"] == fc["kept"]
+    assert [row[f"facing_unexplained_{n}"] for n in fc["labels"]] == fc["unexplained"]
+    assert [row[f"facing_chamfer_{n}"] for n in fc["labels"]] == fc["file_scores"]
+    # the default ("turned") checks the turned frame only, and its fits keep their cache keys
+    two = Fitter(model, apply_overrides(cfg, fast), tpl)
+    assert two.fit(body, use_cache=False).orientation["facing_check"]["labels"] == ["search", "turned"]
+    plain = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_candidates=turned"]), tpl)
+    assert plain.cache_key(body) == two.cache_key(body) != Fitter(model, cfg3, tpl).cache_key(body)
+    with pytest.raises(InputError, match="orient_facing_candidates"):
+        apply_overrides(cfg, ["infer.orient_facing_candidates=all"])
+
+
 def test_facing_check_unexplained_rule_keeps_the_fit_that_explains_more_of_the_input(loaded, body, monkeypatch):
     model, cfg, tpl = loaded
     R = orient.yaw_rotation(180.0)
