@@ -632,7 +632,9 @@ class Fitter:
             keep = orient.facing_choice(scores, unexplained, rule)
             best, tpl = replace(fits[keep], timings=timings), tpls[keep]
             facing = {"kept": labels[keep], "labels": labels, "file_scores": scores,
-                      "unexplained": unexplained, "rule": rule}
+                      "unexplained": unexplained, "rule": rule,
+                      "rotations": [np.asarray(d.rotation, np.float64).tolist()
+                                    for d in [decision] + [c for _, c in cands]]}
         inp, R = best.inp, best.rotation
         if tpl is None:
             tpl = self.template_in_input_frame(inp, best.latent, R)  # only the kept fit's dense template

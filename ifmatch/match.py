@@ -190,6 +190,8 @@ def row_quality(fit) -> dict:
             for name, key in (("chamfer", "file_scores"), ("unexplained", "unexplained")):
                 if key in fc and i < len(fc[key]):
                     extra[f"facing_{name}_{side}"] = fc[key][i]
+            if i < len(fc.get("rotations", ())):  # each checked frame (file -> canonical), row-major
+                extra[f"facing_rotation_{side}"] = " ".join(f"{x:.6f}" for x in np.ravel(fc["rotations"][i]))
     return {**fit.quality, **extra, "rotation": " ".join(f"{x:.6f}" for x in np.asarray(fit.rotation).ravel())}
 
 

@@ -390,6 +390,8 @@ def test_facing_check_with_survivors_fits_each_frame_and_keeps_the_rules_choice(
     assert row["facing_kept"] == fc["kept"]
     assert [row[f"facing_unexplained_{n}"] for n in fc["labels"]] == fc["unexplained"]
     assert [row[f"facing_chamfer_{n}"] for n in fc["labels"]] == fc["file_scores"]
+    for n, Rf in zip(fc["labels"], frames):
+        np.testing.assert_allclose(np.array(row[f"facing_rotation_{n}"].split(), float).reshape(3, 3), Rf, atol=1e-6)
     # the default ("turned") checks the turned frame only, and its fits keep their cache keys
     two = Fitter(model, apply_overrides(cfg, fast), tpl)
     assert two.fit(body, use_cache=False).orientation["facing_check"]["labels"] == ["search", "turned"]
