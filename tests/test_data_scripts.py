@@ -297,6 +297,57 @@ def test_orientation_decisions_replays_each_facing_rule(tmp_path):
     assert "chamfer: 1 of 3 back to front" in p.stdout and "unexplained: 2 of 3 back to front" in p.stdout
 
 
+def test_orientation_decisions_reads_every_checked_frame_of_the_survivors(tmp_path):
+    import csv as csv_
+
+    import numpy as np
+
+    from ifmatch.orient import yaw_rotation
+
+    truth = {f"remeshed/s{i}": yaw_rotation(37.0 * i) for i in range(3)}
+    (tmp_path / "transforms.json").write_text(json.dumps({k: {"rotation": v.tolist()} for k, v in truth.items()}))
+    rot = lambda R: " ".join(f"{x:.9f}" for x in np.ravel(R))  # noqa: E731
+    # each shape: (frame -> (rotation, chamfer, unexplained)), frame kept. s0: the search 150 deg off, a survivor
+    # 10 deg off kept; s1: the search right and kept; s2: the search right, a survivor 100 deg off kept (wrong)
+    shapes = {
+        "s0": ({"search": (yaw_rotation(150.0) @ truth["remeshed/s0"].T, 1.0, 0.3),
+                "survivor1": (yaw_rotation(10.0) @ truth["remeshed/s0"].T, 2.0, 0.1)}, "survivor1"),
+        "s1": ({"search": (truth["remeshed/s1"].T, 1.0, 0.1), "turned": (yaw_rotation(180.0) @ truth["remeshed/s1"].T,
+                                                                         2.0, 0.2)}, "search"),
+        "s2": ({"search": (truth["remeshed/s2"].T, 1.0, 0.2), "turned": (yaw_rotation(180.0) @ truth["remeshed/s2"].T,
+                                                                         3.0, 0.3),
+                "survivor1": (yaw_rotation(100.0) @ truth["remeshed/s2"].T, 2.0, 0.1)}, "survivor1")}
+    cols = sorted({f"quality_{side}_facing_{g}_{n}" for side in ("source", "target") for fr, _ in shapes.values()
+                   for n in fr for g in ("chamfer", "unexplained", "rotation")})
+    fields = ["variant", "method", "status", "source", "target", "quality_source_rotation", "quality_target_rotation",
+              "quality_source_facing_kept", "quality_target_facing_kept"] + cols
+    with open(tmp_path / "results.csv", "w", newline="") as f:
+        w = csv_.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for a, b in (("s0", "s1"), ("s1", "s2")):
+            row = {"variant": "remeshed", "method": "ifmatch", "status": "ok", "source": a, "target": b}
+            for side, n in (("source", a), ("target", b)):
+                frames, kept = shapes[n]
+                row[f"quality_{side}_rotation"] = rot(frames[kept][0])
+                row[f"quality_{side}_facing_kept"] = kept
+                for name, (R, c, u) in frames.items():
+                    row[f"quality_{side}_facing_rotation_{name}"] = rot(R)
+                    row[f"quality_{side}_facing_chamfer_{name}"] = c
+                    row[f"quality_{side}_facing_unexplained_{name}"] = u
+            w.writerow(row)
+    p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
+             str(tmp_path / "transforms.json"))
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s == {"shapes": 3, "within_30_search": 2, "within_30_kept": 2, "over_90_search": 1, "over_90_kept": 1,
+                 "turned": 2, "turned_right": 1, "turned_wrong": 1}
+    assert "| remeshed/s2 | survivor1 | 0 | 100 | search 0, turned 180, survivor1 100 |" in p.stdout
+    # replayed over every checked frame: chamfer keeps each search (s0 wrong); unexplained the lowest share
+    # (s0 right, s1 right, s2 wrong)
+    assert "chamfer: 1 of 3 back to front, 2 within 30 deg" in p.stdout
+    assert "unexplained: 1 of 3 back to front, 2 within 30 deg" in p.stdout
+
+
 def test_compare_training_logs_means_each_window_and_term(tmp_path):
     a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
     a.write_text("\n".join(json.dumps({"step": s, "total": 10.0, "surf": 1.0}) for s in range(10, 210, 10)) + "\n")
