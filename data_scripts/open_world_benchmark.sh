@@ -9,6 +9,9 @@ WIDE=ifmatch/assets/model_wide.pt
 EV="--pairs 48 --eval-points 1000 --variants remeshed --no-progress"
 # the facing rule the tables of the orientation search were measured with before "auto" became the default
 CH="--set infer.orient_facing_rule=chamfer"
+# the facing check's frames every run above the last section was measured with (the turned frame only), before
+# "survivors" (the search's other round-2 survivors as well) became the default
+TU="--set infer.orient_facing_candidates=turned"
 # an evaluate command in two processes: each fits half of the shapes (--fit-shard), then one run scores the pairs
 sharded() { "$@" --fit-shard 1/2 & local a=$!; "$@" --fit-shard 2/2 & local b=$!; wait $a; wait $b; "$@"; }
 # 24 test + 12 validation bodies, held out by construction, each file under its own facing/up axis/unit/offset
@@ -54,39 +57,39 @@ for M in shipped wide; do
 done
 # the default pipeline on the files as written: orientation search and facing check on (two shares of the fits
 # side by side, then the scoring run); and without the facing check (the search alone), for the paired difference
-sharded ifmatch evaluate $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_search_wide --no-progress
-sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --out $OUT/test_default_shipped
-sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --out $OUT/test_search_wide
 python data_scripts/compare_runs.py $OUT/test_default_shipped/results.csv $OUT/test_search_wide/results.csv \
   --labels shipped,wide --out $OUT/test_default_shipped_vs_wide.md
 # the default pipeline on the noisy clouds (model_wide.pt): validation (fits only: the facing check's decisions) and test
-sharded ifmatch evaluate $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/val_default_wide_noisy_cloud --no-progress
-sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --checkpoint $WIDE --out $OUT/test_default_wide_noisy_cloud --no-progress
 for V in noisy_cloud partial outliers_noise clutter; do
-  sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+  sharded ifmatch evaluate $TU $CH --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
     --variants $V --methods ifmatch,euclidean --out $OUT/test_default_shipped_$V --no-progress
   python data_scripts/compare_runs.py $OUT/test_canonical_shipped_corrupted/$V/results.csv \
     $OUT/test_default_shipped_$V/results.csv --labels given,default --out $OUT/test_default_shipped_${V}_vs_given.md
 done
-sharded ifmatch evaluate $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean,zoomout \
   --checkpoint $WIDE --set infer.orient_facing_check=false --out $OUT/test_search_wide_nocheck
 python data_scripts/compare_runs.py $OUT/test_search_wide_nocheck/results.csv $OUT/test_search_wide/results.csv \
   --labels search,search+facing --out $OUT/test_search_wide_nocheck_vs_facing.md
 # the facing check's rule, chosen on the validation bodies (the default pipeline, shipped model: both facings'
 # figures are in the rows, so orientation_decisions.py replays each rule), then the chosen one on test
-sharded ifmatch evaluate $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $TU $CH --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch,euclidean --out $OUT/val_default_shipped --no-progress
-sharded ifmatch evaluate --set infer.orient_facing_rule=unexplained --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $TU --set infer.orient_facing_rule=unexplained --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants noisy_cloud --methods ifmatch,euclidean --out $OUT/val_default_shipped_noisy_cloud --no-progress
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+sharded ifmatch evaluate $TU --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
   --set infer.orient_facing_rule=unexplained --out $OUT/test_default_shipped_rule_unexplained
 for V in partial noisy_cloud; do
-  sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+  sharded ifmatch evaluate $TU --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
     --variants $V --methods ifmatch,euclidean --set infer.orient_facing_rule=unexplained \
     --out $OUT/test_default_shipped_unexpl_$V --no-progress
   python data_scripts/compare_runs.py $OUT/test_default_shipped_$V/results.csv \
@@ -121,9 +124,9 @@ for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud tes
 done
 # the default pipeline with 500 stage-2 steps (chosen on the validation bodies with the orientation given:
 # data_scripts/speed_knobs.sh), on both splits
-sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $TU --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch,euclidean --set infer.stage2_steps=500 --out $OUT/val_default_shipped_s2x500 --no-progress
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+sharded ifmatch evaluate $TU --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
   --set infer.stage2_steps=500 --out $OUT/test_default_shipped_s2x500
 python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/results.csv \
   $OUT/test_default_shipped_s2x500/results.csv --labels default,stage2_steps=500 --out $OUT/test_default_shipped_s2x500_vs_default.md
@@ -155,7 +158,7 @@ ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean
   --variants remeshed --methods ifmatch --canonical --set infer.refine_steps=200 --out $OUT/val_canonical_refine200 --no-progress
 ifmatch evaluate --benchmark data/open_world_canonical/test --clean $OW/test/clean $EV --methods ifmatch --canonical \
   --set infer.refine_steps=100 --out $OUT/test_canonical_refine100
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+sharded ifmatch evaluate $TU --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
   --set infer.refine_steps=100 --out $OUT/test_default_shipped_refine100
 for W in 1e-2 1e-3 1e-4; do
   python data_scripts/compare_runs.py $OUT/val_canonical_shipped/results.csv $OUT/val6_refine_w$W/results.csv \
@@ -201,7 +204,7 @@ ifmatch evaluate --benchmark data/open_world_canonical/val --clean $OW/val/clean
   --out $OUT/val_canonical_s2x500_refine100 --no-progress
 python data_scripts/compare_runs.py $OUT/val_canonical_refine100/results.csv $OUT/val_canonical_s2x500_refine100/results.csv \
   --labels refine,stage2_steps=500+refine --out $OUT/val_canonical_s2x500_refine100_vs_refine100.md
-sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
+sharded ifmatch evaluate $TU --benchmark $OW/test/bench --clean $OW/test/clean $EV --methods ifmatch,euclidean \
   --set infer.stage2_steps=500 --set infer.refine_steps=100 --out $OUT/test_default_shipped_s2x500_refine100
 python data_scripts/compare_runs.py $OUT/test_default_shipped_rule_unexplained/results.csv \
   $OUT/test_default_shipped_s2x500_refine100/results.csv --labels default,stage2_steps=500+refine \
@@ -232,11 +235,11 @@ TC="--benchmark data/open_world_canonical/test --clean $OW/test/clean --pairs 48
 CW="--benchmark data/bench20 --clean data/humans_cpu --variants remeshed --canonical"
 ZO="--methods ifmatch --zoomout --no-progress"
 with_fits $OUT/test_default_shipped_rule_unexplained $OUT/test_default_shipped_zoomout
-ifmatch evaluate $T $ZO --set infer.orient_facing_rule=unexplained --out $OUT/test_default_shipped_zoomout
+ifmatch evaluate $TU $T $ZO --set infer.orient_facing_rule=unexplained --out $OUT/test_default_shipped_zoomout
 with_fits $OUT/test_default_shipped_refine100 $OUT/test_default_shipped_refine100_zoomout
-ifmatch evaluate $T $ZO --refine --out $OUT/test_default_shipped_refine100_zoomout
+ifmatch evaluate $TU $T $ZO --refine --out $OUT/test_default_shipped_refine100_zoomout
 with_fits $OUT/test_default_shipped_s2x500_refine100 $OUT/test_default_shipped_s2x500_refine100_zoomout
-ifmatch evaluate $T $ZO --refine --set infer.stage2_steps=500 --out $OUT/test_default_shipped_s2x500_refine100_zoomout
+ifmatch evaluate $TU $T $ZO --refine --set infer.stage2_steps=500 --out $OUT/test_default_shipped_s2x500_refine100_zoomout
 with_fits $OUT/test_canonical_refine100 $OUT/test_canonical_refine100_zoomout
 ifmatch evaluate $TC --variants remeshed --canonical $ZO --refine --out $OUT/test_canonical_refine100_zoomout
 # one-sided scans (meshes with a cut): with the boundary check off, to show why it is on
@@ -269,7 +272,7 @@ cmp_zo closed20_canonical_refine100 closed20_canonical_refine100_zoomout "refine
 cmp_zo closed20_canonical_refine0 closed20_canonical_refine100_zoomout "default,refine+zoomout" \
   closed20_canonical_refine100_zoomout_vs_default.md
 # the three settings together on the validation files (default pipeline: orientation decided per file)
-sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+sharded ifmatch evaluate $TU --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
   --variants remeshed --methods ifmatch --refine --zoomout --set infer.stage2_steps=500 \
   --out $OUT/val_default_shipped_s2x500_refine100_zoomout --no-progress
 python data_scripts/orientation_decisions.py $OUT/val_default_shipped_s2x500_refine100_zoomout \

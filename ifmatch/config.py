@@ -369,10 +369,12 @@ class InferConfig:
     # of 12 with the unexplained share; clouds 1 and 1 (a tie: clouds keep the first rule)
     orient_facing_rule: str = "auto"
     # which frames the facing check fits in full beside the decided one (ifmatch.orient.FACING_CANDIDATES):
-    # "turned", the decided frame turned by 180 degrees about up; "survivors", also the search's other round-2
-    # survivors, a survivor within 40 degrees of the turned frame standing in for it (one more full fit when
-    # round 2 kept three frames far apart)
-    orient_facing_candidates: str = "turned"
+    # "survivors", the search's other round-2 survivors and the decided frame turned by 180 degrees about up, a
+    # survivor within 40 degrees of the turned frame standing in for it (2.5 full fits per shape on average);
+    # "turned", the turned frame only (the check before this option). Chosen on the open-world validation
+    # bodies (shipped model, --refine --zoomout --set infer.stage2_steps=500): back to front 2 -> 1 of 12, mean
+    # error x100 16.66 -> 6.80; on the test bodies 2.82 -> 2.82 (3 back-to-front searches mended either way)
+    orient_facing_candidates: str = "survivors"
     # the fit-quality warning (ifmatch.orient.is_poor): share of input points farther than outlier_threshold
     # from the fitted template, and the RMS Chamfer relative to the shape's radius (calibrated on validation
     # bodies: docs/results/orientation/table.md)

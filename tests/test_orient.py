@@ -392,11 +392,12 @@ def test_facing_check_with_survivors_fits_each_frame_and_keeps_the_rules_choice(
     assert [row[f"facing_chamfer_{n}"] for n in fc["labels"]] == fc["file_scores"]
     for n, Rf in zip(fc["labels"], frames):
         np.testing.assert_allclose(np.array(row[f"facing_rotation_{n}"].split(), float).reshape(3, 3), Rf, atol=1e-6)
-    # the default ("turned") checks the turned frame only, and its fits keep their cache keys
-    two = Fitter(model, apply_overrides(cfg, fast), tpl)
+    # "survivors" is the default; "turned" checks the turned frame only, and its fits keep the cache keys they
+    # had before the option existed (the setting is left out of the key at that value)
+    assert Fitter(model, apply_overrides(cfg, fast), tpl).cache_key(body) == Fitter(model, cfg3, tpl).cache_key(body)
+    two = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_candidates=turned"]), tpl)
     assert two.fit(body, use_cache=False).orientation["facing_check"]["labels"] == ["search", "turned"]
-    plain = Fitter(model, apply_overrides(cfg, fast + ["infer.orient_facing_candidates=turned"]), tpl)
-    assert plain.cache_key(body) == two.cache_key(body) != Fitter(model, cfg3, tpl).cache_key(body)
+    assert two.cache_key(body) != Fitter(model, cfg3, tpl).cache_key(body)
     with pytest.raises(InputError, match="orient_facing_candidates"):
         apply_overrides(cfg, ["infer.orient_facing_candidates=all"])
 
