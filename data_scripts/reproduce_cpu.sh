@@ -27,15 +27,17 @@ python data_scripts/select_on_validation.py --bench data/valbench4_models --out 
 python data_scripts/export_model.py runs/cpu_upstream_seed0/last.pt ifmatch/assets/model_cpu.pt \
     --command "ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_upstream_seed0 --loss-weights upstream --set train.max_minutes=none"
 
+# Every `ifmatch evaluate` below takes the files' frame as canonical (--canonical): these bodies are generated in
+# the model's frame, and the tables were measured before the orientation search became evaluate's default.
 # a benchmark of every variant of the first N test bodies (seed 0), scored by the shipped model, Euclidean NN,
 # ZoomOut and the surface-only baseline: data/testN, data/benchN, results/benchN_{ifmatch,surface_only}
 bench_of_first() {
     local n=$1
     python data_scripts/subset_split.py data/humans_cpu "data/test$n" -n "$n"
     ifmatch data variants --data "data/test$n" --out "data/bench$n" --seed 0
-    ifmatch evaluate --benchmark "data/bench$n" --checkpoint ifmatch/assets/model_cpu.pt \
+    ifmatch evaluate --canonical --benchmark "data/bench$n" --checkpoint ifmatch/assets/model_cpu.pt \
         --methods ifmatch,euclidean,zoomout --out "results/bench${n}_ifmatch"
-    ifmatch evaluate --benchmark "data/bench$n" --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
+    ifmatch evaluate --canonical --benchmark "data/bench$n" --surface-only-checkpoint runs/cpu_surface_only_seed0/last.pt \
         --methods surface_only --out "results/bench${n}_surface_only"
 }
 
@@ -46,20 +48,20 @@ python data_scripts/merge_tables.py results/bench6_ifmatch/results.json \
 
 # 5. the README's 4-body table (data/test4, data/bench4), the spread over a second training seed
 bench_of_first 4
-ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_upstream_seed1/last.pt --methods ifmatch \
+ifmatch evaluate --canonical --benchmark data/bench4 --checkpoint runs/cpu_upstream_seed1/last.pt --methods ifmatch \
     --out results/bench4_upstream_seed1
 python data_scripts/seed_spread.py results/bench4_ifmatch/results.json results/bench4_upstream_seed1/results.json \
     --labels "seed 0 (shipped),seed 1" --out results/seed_spread.md
 # the paper-weight model of the earlier README (runs/cpu_seed0), the trim option (reported, chosen in step 6),
 # the surface-only baseline with the public code's weights; one table with every column and curve
-ifmatch evaluate --benchmark data/bench4 --checkpoint runs/cpu_seed0/last.pt --methods ifmatch \
+ifmatch evaluate --canonical --benchmark data/bench4 --checkpoint runs/cpu_seed0/last.pt --methods ifmatch \
     --out results/bench4_paper_seed0
-ifmatch evaluate --benchmark data/bench4 --methods ifmatch --set infer.chamfer_trim=0.1 \
+ifmatch evaluate --canonical --benchmark data/bench4 --methods ifmatch --set infer.chamfer_trim=0.1 \
     --out results/bench4_upstream_trim01
 ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_surface_only_upstream_seed0 --resume \
     --loss-weights upstream --set loss.sdr=0 --set loss.sdr_surface=0 --set loss.smooth=0 --set loss.vol=0 \
     --set train.max_minutes=none
-ifmatch evaluate --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_upstream_seed0/last.pt \
+ifmatch evaluate --canonical --benchmark data/bench4 --surface-only-checkpoint runs/cpu_surface_only_upstream_seed0/last.pt \
     --methods surface_only --out results/bench4_surface_only_upstream
 python data_scripts/merge_tables.py results/bench4_paper_seed0/results.json results/bench4_ifmatch/results.json \
     results/bench4_surface_only/results.json results/bench4_upstream_trim01/results.json \
