@@ -278,3 +278,42 @@ sharded ifmatch evaluate $TU --benchmark $OW/val/bench --clean $OW/val/clean --p
 python data_scripts/orientation_decisions.py $OUT/val_default_shipped_s2x500_refine100_zoomout \
   --transforms $OW/val/bench/transforms.json --given $OUT/val_canonical_refine100_zoomout_k20 \
   > $OUT/val_default_shipped_s2x500_refine100_zoomout/orientation_cost.md
+# the facing check's frames (infer.orient_facing_candidates): the search's other round-2 survivors fitted in full
+# as well ("survivors", chosen on the validation files with the three settings, then the default) against the
+# turned frame only (TU, every run above)
+sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+  --variants remeshed --methods ifmatch --refine --zoomout --set infer.stage2_steps=500 \
+  --out $OUT/val_default_shipped_s2x500_refine100_zoomout_survivors --no-progress
+sharded ifmatch evaluate $T --methods ifmatch --refine --zoomout --set infer.stage2_steps=500 \
+  --out $OUT/test_default_shipped_s2x500_refine100_zoomout_survivors --no-progress
+sharded ifmatch evaluate $T --methods ifmatch --out $OUT/test_default_shipped_survivors --no-progress
+for S in survivors turned; do  # the clouds (the facing check's Chamfer rule): validation first
+  sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+    --variants noisy_cloud --methods ifmatch --set infer.orient_facing_candidates=$S \
+    --out $OUT/val_default_shipped_noisy_cloud_$S --no-progress
+done
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+  --variants noisy_cloud --methods ifmatch --out $OUT/test_default_shipped_noisy_cloud_survivors --no-progress
+cmp_zo val_default_shipped_s2x500_refine100_zoomout val_default_shipped_s2x500_refine100_zoomout_survivors \
+  "turned frame only,survivors" val_default_shipped_s2x500_refine100_zoomout_survivors_vs_turned.md
+cmp_zo test_default_shipped_s2x500_refine100_zoomout test_default_shipped_s2x500_refine100_zoomout_survivors \
+  "turned frame only,survivors" test_default_shipped_s2x500_refine100_zoomout_survivors_vs_turned.md
+cmp_zo test_default_shipped_rule_unexplained test_default_shipped_survivors "turned frame only,survivors (default)" \
+  test_default_shipped_survivors_vs_turned.md
+cmp_zo val_default_shipped_noisy_cloud_turned val_default_shipped_noisy_cloud_survivors "turned frame only,survivors" \
+  val_default_shipped_noisy_cloud_survivors_vs_turned.md
+cmp_zo test_default_shipped_noisy_cloud test_default_shipped_noisy_cloud_survivors "turned frame only,survivors" \
+  test_default_shipped_noisy_cloud_survivors_vs_turned.md
+for R in val_default_shipped_s2x500_refine100_zoomout_survivors:val:val_canonical_refine100_zoomout_k20 \
+    test_default_shipped_s2x500_refine100_zoomout_survivors:test:test_canonical_refine100_zoomout \
+    test_default_shipped_survivors:test:test_canonical_shipped; do
+  IFS=: read -r RUN SPLIT GIVEN <<< "$R"
+  python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
+    --given $OUT/$GIVEN > $OUT/$RUN/orientation_cost.md
+done
+for R in val_default_shipped_noisy_cloud_survivors:val val_default_shipped_noisy_cloud_turned:val \
+    test_default_shipped_noisy_cloud_survivors:test; do
+  IFS=: read -r RUN SPLIT <<< "$R"
+  python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
+    > $OUT/$RUN/orientation.md
+done
