@@ -317,3 +317,19 @@ for R in val_default_shipped_noisy_cloud_survivors:val val_default_shipped_noisy
   python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
     > $OUT/$RUN/orientation.md
 done
+# a second validation split (24 more held-out bodies, its own seed), made for the clouds' question: the test clouds
+# were worse with the survivors while the 12 validation clouds were not
+VALTWO=data/open_world_s1
+[ -f $VALTWO/open_world.json ] || ifmatch data open-world --out $VALTWO --n-bodies 2 --n-val 24 --seed 1 \
+  --variants remeshed,noisy_cloud
+for V in noisy_cloud remeshed; do
+  for S in survivors turned; do
+    sharded ifmatch evaluate --benchmark $VALTWO/val/bench --clean $VALTWO/val/clean --pairs 48 --eval-points 1000 \
+      --variants $V --methods ifmatch --set infer.orient_facing_candidates=$S --out $OUT/val2_default_shipped_${V}_$S \
+      --no-progress
+    python data_scripts/orientation_decisions.py $OUT/val2_default_shipped_${V}_$S \
+      --transforms $VALTWO/val/bench/transforms.json > $OUT/val2_default_shipped_${V}_$S/orientation.md
+  done
+  cmp_zo val2_default_shipped_${V}_turned val2_default_shipped_${V}_survivors "turned frame only,survivors" \
+    val2_default_shipped_${V}_survivors_vs_turned.md
+done
