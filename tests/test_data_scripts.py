@@ -238,6 +238,13 @@ def _write_orientation_rows(folder, truth: dict, kept: dict, errors: tuple | Non
             w.writerow(row)
 
 
+def _orientation_summary(folder):
+    """orientation_decisions.py on ``folder``'s results.csv and transforms.json: the process and its summary."""
+    p = _run("orientation_decisions.py", str(folder / "results.csv"), "--transforms", str(folder / "transforms.json"))
+    assert p.returncode == 0, p.stderr
+    return p, json.loads(p.stdout.strip().splitlines()[-1])
+
+
 def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
     from ifmatch.orient import yaw_rotation
 
@@ -247,10 +254,7 @@ def test_orientation_decisions_counts_the_facing_checks_turns(tmp_path):
             "remeshed/s1": (truth["remeshed/s1"].T, "turned"),
             "remeshed/s2": (yaw_rotation(180.0) @ truth["remeshed/s2"].T, "turned")}
     _write_orientation_rows(tmp_path, truth, kept)
-    p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
-             str(tmp_path / "transforms.json"))
-    assert p.returncode == 0, p.stderr
-    s = json.loads(p.stdout.strip().splitlines()[-1])
+    p, s = _orientation_summary(tmp_path)
     assert s == {"shapes": 3, "within_30_search": 2, "within_30_kept": 2, "over_90_search": 1, "over_90_kept": 1,
                  "turned": 2, "turned_right": 1, "turned_wrong": 1}
     assert "facing rules replayed" not in p.stdout  # no figures of both facings in these rows
@@ -335,10 +339,7 @@ def test_orientation_decisions_reads_every_checked_frame_of_the_survivors(tmp_pa
                     row[f"quality_{side}_facing_chamfer_{name}"] = c
                     row[f"quality_{side}_facing_unexplained_{name}"] = u
             w.writerow(row)
-    p = _run("orientation_decisions.py", str(tmp_path / "results.csv"), "--transforms",
-             str(tmp_path / "transforms.json"))
-    assert p.returncode == 0, p.stderr
-    s = json.loads(p.stdout.strip().splitlines()[-1])
+    p, s = _orientation_summary(tmp_path)
     assert s == {"shapes": 3, "within_30_search": 2, "within_30_kept": 2, "over_90_search": 1, "over_90_kept": 1,
                  "turned": 2, "turned_right": 1, "turned_wrong": 1}
     assert "| remeshed/s2 | survivor1 | 0 | 100 | search 0, turned 180, survivor1 100 |" in p.stdout
