@@ -333,3 +333,21 @@ for V in noisy_cloud remeshed; do
   cmp_zo val2_default_shipped_${V}_turned val2_default_shipped_${V}_survivors "turned frame only,survivors" \
     val2_default_shipped_${V}_survivors_vs_turned.md
 done
+# the one-sided (partial) scans: validation with both, then test with the survivors (the default)
+for S in survivors turned; do
+  sharded ifmatch evaluate --benchmark $OW/val/bench --clean $OW/val/clean --pairs 24 --eval-points 1000 \
+    --variants partial --methods ifmatch --set infer.orient_facing_candidates=$S \
+    --out $OUT/val_default_shipped_partial_$S --no-progress
+done
+sharded ifmatch evaluate --benchmark $OW/test/bench --clean $OW/test/clean --pairs 48 --eval-points 1000 \
+  --variants partial --methods ifmatch --out $OUT/test_default_shipped_partial_survivors --no-progress
+cmp_zo val_default_shipped_partial_turned val_default_shipped_partial_survivors "turned frame only,survivors" \
+  val_default_shipped_partial_survivors_vs_turned.md
+cmp_zo test_default_shipped_unexpl_partial test_default_shipped_partial_survivors "turned frame only,survivors" \
+  test_default_shipped_partial_survivors_vs_turned.md
+for R in val_default_shipped_partial_survivors:val val_default_shipped_partial_turned:val \
+    test_default_shipped_partial_survivors:test; do
+  IFS=: read -r RUN SPLIT <<< "$R"
+  python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
+    > $OUT/$RUN/orientation.md
+done
