@@ -30,6 +30,7 @@ from .errors import InputError
 
 __all__ = [
     "siren_init_", "relu_init_", "bias_init_", "init_target_layer_", "mlp_layer_shapes", "batched_mlp", "batched_mlp_jacobian",
+    "relu_mlp_jacobian",
     "Dropout", "set_test_time_dropout", "BatchedMLP", "HyperHead", "HyperNetwork", "ACTIVATIONS",
 ]
 
@@ -169,7 +170,7 @@ def batched_mlp(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, activation: 
 
 
 def batched_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, activation: str = "relu",
-                         omega_0: float = 30.0) -> tuple[Tensor, Tensor]:
+                         omega_0: float = 30.0, fused: bool = True) -> tuple[Tensor, Tensor]:
     """The outputs of :func:`batched_mlp` (no dropout) and their Jacobian w.r.t. the input points, by forward mode.
 
     The chain rule layer by layer, ``J = W_L A_{L-1} W_{L-1} ... A_1 W_1`` with ``A_k`` the diagonal of the
@@ -184,6 +185,10 @@ def batched_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, act
     params : list of ``(W (B, out, in), b (B, out))`` (``B == 1`` broadcasts), as :func:`batched_mlp`
     x : (B, N, in) float tensor
     activation, omega_0 : as :func:`batched_mlp`
+    fused : bool
+        ReLU only: :func:`relu_mlp_jacobian` (one product per layer for values and tangents, a written-out
+        backward; first order only). ``False``: the layer-by-layer autograd version below, which also allows
+        a double backward. Both give the same values and gradients up to rounding.
 
     Returns
     -------
@@ -191,6 +196,8 @@ def batched_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, act
     jac : (B, N, out, in) float tensor, ``jac[b, n, i, j] = d y[b, n, i] / d x[b, n, j]``
     """
     _check_mlp_call(params, x, activation)
+    if fused and activation == "relu":
+        return relu_mlp_jacobian(params, x)
     B, N, d = x.shape
     h, tangents = x, None  # tangents: (B, d * N, width), rows j * N + n = d h[n] / d x[n, j]
     last = len(params) - 1
@@ -213,6 +220,115 @@ def batched_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor, act
             slope = (pre > 0).to(pre.dtype)
         tangents = (slope.unsqueeze(1) * t_pre).reshape(B, d * N, width)
     raise AssertionError("unreachable")
+
+
+class _ReluMLPJacobian(torch.autograd.Function):
+    """A ReLU MLP's values and input Jacobian in one pass, with a hand-written backward (see
+    :func:`relu_mlp_jacobian`). Inputs: ``x (B, N, d)`` then ``W_0, b_0, W_1, b_1, ...`` (each ``(B, ...)``)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, *flat: Tensor) -> tuple[Tensor, Tensor]:
+        B, N, d = x.shape
+        Ws, bs = flat[0::2], flat[1::2]
+        last = len(Ws) - 1
+        # layer 0: the tangent of x_j is e_j, so the pre-activation tangents are W_0's columns at every point
+        pre = torch.baddbmm(bs[0].unsqueeze(1), x, Ws[0].transpose(1, 2))  # (B, N, w)
+        if last == 0:
+            ctx.save_for_backward(x, *flat)
+            ctx.layers = []
+            jac = Ws[0].unsqueeze(1).expand(B, N, *Ws[0].shape[1:])
+            return pre, jac.contiguous()
+        w = pre.shape[2]
+        # S: (B, (1 + d) N, w), rows [0, N) the layer's outputs, rows [N (1 + j), N (2 + j)) their d/dx_j
+        S = torch.empty(B, (1 + d) * N, w, dtype=x.dtype, device=x.device)
+        S4 = S.view(B, 1 + d, N, w)
+        mask = pre > 0
+        torch.clamp_min(pre, 0.0, out=S4[:, 0])
+        torch.mul(mask.unsqueeze(1), Ws[0].transpose(1, 2).unsqueeze(2), out=S4[:, 1:])
+        layers = [S]
+        for i in range(1, last + 1):
+            P = torch.bmm(layers[-1], Ws[i].transpose(1, 2))  # values and tangents through W_i in one product
+            P4 = P.view(B, 1 + d, N, P.shape[2])
+            P4[:, 0] += bs[i].unsqueeze(1)
+            if i == last:
+                break
+            P4.mul_(P4[:, 0:1] > 0)  # ReLU on the values, its 0/1 derivative on the tangents
+            layers.append(P)
+        ctx.save_for_backward(x, *flat, *layers)
+        ctx.n_layers = len(layers)
+        # copies (small: out = 3), so that the outputs are not views of one buffer
+        return P4[:, 0].clone(), P4[:, 1:].permute(0, 2, 3, 1).contiguous()  # (B, N, out), (B, N, out, d)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, gy: Tensor | None, gjac: Tensor | None):
+        saved = ctx.saved_tensors
+        x = saved[0]
+        B, N, d = x.shape
+        n_params = len(saved) - 1 - getattr(ctx, "n_layers", 0)
+        flat = saved[1:1 + n_params]
+        layers = saved[1 + n_params:]
+        Ws = flat[0::2]
+        last = len(Ws) - 1
+        out_w = Ws[-1].shape[1]
+        if gy is None:
+            gy = x.new_zeros(B, N, out_w)
+        if gjac is None:
+            gjac = x.new_zeros(B, N, out_w, d)
+        grads: list[Tensor | None] = [None] * (2 * (last + 1))
+        if last == 0:
+            grads[0] = torch.bmm(gy.transpose(1, 2), x) + gjac.sum(1)
+            grads[1] = gy.sum(1)
+            gx = torch.bmm(gy, Ws[0]) if ctx.needs_input_grad[0] else None
+            return (gx, *grads)
+        G = torch.empty(B, 1 + d, N, out_w, dtype=x.dtype, device=x.device)
+        G[:, 0] = gy
+        G[:, 1:] = gjac.permute(0, 3, 1, 2)
+        G = G.view(B, (1 + d) * N, out_w)
+        for i in range(last, 0, -1):
+            S = layers[i - 1]
+            grads[2 * i] = torch.bmm(G.transpose(1, 2), S)
+            grads[2 * i + 1] = G.view(B, 1 + d, N, -1)[:, 0].sum(1)
+            G = torch.bmm(G, Ws[i])  # d loss / d S_{i-1}
+            G4 = G.view(B, 1 + d, N, G.shape[2])
+            G4.mul_(S.view(B, 1 + d, N, -1)[:, 0:1] > 0)  # back through the ReLU (values > 0 iff pre > 0)
+        G4 = G.view(B, 1 + d, N, -1)
+        g_pre = G4[:, 0]  # (B, N, w0)
+        # W_0: the values' term x^T g_pre, and the tangents' W_0[:, :, j] = sum over points of their gradient
+        grads[0] = torch.bmm(g_pre.transpose(1, 2), x) + G4[:, 1:].sum(2).transpose(1, 2)
+        grads[1] = g_pre.sum(1)
+        gx = torch.bmm(g_pre, Ws[0]) if ctx.needs_input_grad[0] else None
+        return (gx, *grads)
+
+
+def relu_mlp_jacobian(params: Sequence[tuple[Tensor, Tensor]], x: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`batched_mlp_jacobian` for ReLU MLPs, fused: one product per layer for values and tangents.
+
+    The values and the ``d`` tangent rows of every point share one ``(B, (1 + d) N, width)`` buffer, so each
+    layer is one ``bmm`` forward and two backward (input and weight gradient), the ReLU and its 0/1 derivative
+    are one in-place mask, and the backward is written out (first order only: no double backward through the
+    Jacobian). Same values and parameter gradients as :func:`batched_mlp_jacobian` up to rounding
+    (tests/test_nets.py). The gradient w.r.t. ``x`` comes from the values ``y`` alone: a ReLU MLP's Jacobian
+    is piecewise constant in ``x``.
+
+    Parameters
+    ----------
+    params : list of ``(W (B, out, in), b (B, out))``, as :func:`batched_mlp` (``B == 1`` broadcasts)
+    x : (B, N, d) float tensor
+
+    Returns
+    -------
+    y : (B, N, out) ; jac : (B, N, out, d)
+    """
+    _check_mlp_call(params, x, "relu")
+    B = x.shape[0]
+    flat: list[Tensor] = []
+    h_width = x.shape[2]
+    for i, (W, b) in enumerate(params):
+        W, b = _layer_for(i, W, b, x.new_empty(B, 1, h_width), B)
+        flat += [W, b]
+        h_width = W.shape[1]
+    return _ReluMLPJacobian.apply(x, *flat)
 
 
 class Dropout(nn.Module):

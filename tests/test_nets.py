@@ -8,8 +8,8 @@ import torch.nn.functional as F
 
 from ifmatch.errors import InputError
 from ifmatch.nets import (
-    BatchedMLP, Dropout, HyperHead, HyperNetwork, batched_mlp, batched_mlp_jacobian, bias_init_, init_target_layer_, mlp_layer_shapes,
-    relu_init_, set_test_time_dropout, siren_init_,
+    BatchedMLP, Dropout, HyperHead, HyperNetwork, batched_mlp, batched_mlp_jacobian, bias_init_, init_target_layer_,
+    mlp_layer_shapes, relu_init_, relu_mlp_jacobian, set_test_time_dropout, siren_init_,
 )
 
 
@@ -116,6 +116,34 @@ def test_batched_mlp_jacobian_gradients_are_those_of_the_reverse_mode_jacobian()
     rev = torch.autograd.grad(loss(yr, torch.stack(rows, dim=-2)), [t for p in params for t in p])
     for a, b in zip(fwd, rev):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_hidden", [0, 1, 2])
+@pytest.mark.parametrize("param_batch", [3, 1])
+def test_fused_relu_jacobian_matches_the_autograd_one_in_values_and_every_gradient(n_hidden, param_batch):
+    # relu_mlp_jacobian writes its backward out by hand: every input's gradient (weights, biases, points) of a
+    # loss on both outputs, and of each output alone, against the layer-by-layer autograd version, float64
+    g = torch.Generator().manual_seed(3)
+    params = [(W.double().requires_grad_(), b.double().requires_grad_())
+              for W, b in _random_params(param_batch, mlp_layer_shapes(3, 6, n_hidden, 3), g)]
+    x = torch.randn(3, 11, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    leaves = [x] + [t for p in params for t in p]
+    losses = [lambda y, j: (j ** 2).sum() + j.det().sum() + y.pow(3).sum(),
+              lambda y, j: (y * torch.arange(3.0, dtype=y.dtype)).sum(), lambda y, j: j.sin().sum()]
+    for loss in losses:
+        y, jac = relu_mlp_jacobian(params, x)
+        fused = torch.autograd.grad(loss(y, jac), leaves, allow_unused=True, materialize_grads=True)
+        y0, jac0 = batched_mlp_jacobian(params, x, activation="relu", fused=False)
+        plain = torch.autograd.grad(loss(y0, jac0), leaves, allow_unused=True, materialize_grads=True)
+        torch.testing.assert_close(y, y0, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(jac, jac0, rtol=1e-12, atol=1e-12)
+        for a, b in zip(fused, plain):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    # the default ReLU path is the fused one, and it leaves no graph for a second derivative
+    y, jac = batched_mlp_jacobian(params, x, activation="relu")
+    (gx,) = torch.autograd.grad(jac.sum() + y.sum(), x, create_graph=True)
+    with pytest.raises(RuntimeError):
+        gx.sum().backward()
 
 
 def test_batched_mlp_jacobian_rejects_bad_shapes():

@@ -199,6 +199,28 @@ def test_train_step_is_one_adam_step_on_the_weighted_terms():
     assert again.item() < total.item()  # ... and the same batch now costs less
 
 
+def test_the_fused_adam_takes_the_steps_plain_adam_takes():
+    # make_optimizer uses torch's fused Adam: three steps on the same batch land where the plain one lands
+    template, shapes = ellipsoid_training_data(n_shapes=4)
+    data = T.TrainingSet(template, shapes)
+    cfg = regression_config("upstream")
+    batch = T.make_batch(data, np.arange(4), cfg, np.random.default_rng(0))
+    ends = []
+    for fused in (True, False):
+        torch.manual_seed(0)
+        model = IFMatchModel(cfg.model, len(data))
+        start = torch.cat([p.detach().flatten() for p in model.parameters()])
+        opt = T.make_optimizer(model, cfg)
+        if not fused:
+            opt = torch.optim.Adam([{"params": g["params"], "lr": g["lr"]} for g in opt.param_groups])
+        assert all(bool(g.get("fused")) is fused for g in opt.param_groups)
+        for _ in range(3):
+            T.train_step(model, T.StepLoss(model, cfg, data), opt, batch)
+        ends.append(torch.cat([p.detach().flatten() for p in model.parameters()]))
+        assert float((ends[-1] - start).abs().max()) > 1e-4  # the steps moved the parameters
+    torch.testing.assert_close(ends[0], ends[1], rtol=1e-4, atol=1e-6)
+
+
 def test_step_indices_cover_each_epoch_and_split_across_processes():
     n, bs = 10, 4
     spe = T.steps_per_epoch(n, bs)

@@ -234,6 +234,7 @@ def bench_train(args: argparse.Namespace) -> dict[str, Any]:
     import numpy as np
     import torch
 
+    from ifmatch.allocator import retain_freed_memory
     from ifmatch.config import apply_overrides, get_preset
     from ifmatch.model import IFMatchModel
     from ifmatch.train import StepLoss, make_batch, make_optimizer, train_step
@@ -251,6 +252,7 @@ def bench_train(args: argparse.Namespace) -> dict[str, Any]:
     threads = args.threads or cfg.train.num_threads
     if threads:
         torch.set_num_threads(int(threads))
+    retained = retain_freed_memory()  # as train() does
     B = cfg.train.batch_size
     torch.manual_seed(0)
     load_before = _loadavg()
@@ -320,6 +322,7 @@ def bench_train(args: argparse.Namespace) -> dict[str, Any]:
         "setup_seconds": setup_s, "data": "fake_training_set: synthetic spheres with the preset's sizes",
         "loadavg_before": load_before, "loadavg": _loadavg(),
         "allocator": "jemalloc" if "jemalloc" in os.environ.get("LD_PRELOAD", "") else "default (glibc)",
+        "retain_freed_memory": retained,
     }
     if device.startswith("cuda"):
         rec["cuda_max_memory_gb"] = torch.cuda.max_memory_allocated() / 1024 ** 3
