@@ -29,8 +29,8 @@ from torch import Tensor, nn
 from .errors import InputError
 
 __all__ = [
-    "siren_init_", "relu_init_", "bias_init_", "init_target_layer_", "mlp_layer_shapes", "batched_mlp", "batched_mlp_jacobian",
-    "relu_mlp_jacobian",
+    "siren_init_", "relu_init_", "bias_init_", "init_target_layer_", "mlp_layer_shapes", "batched_mlp",
+    "batched_mlp_jacobian", "relu_mlp_jacobian",
     "Dropout", "set_test_time_dropout", "BatchedMLP", "HyperHead", "HyperNetwork", "ACTIVATIONS",
 ]
 
