@@ -235,7 +235,7 @@ class _ReluMLPJacobian(torch.autograd.Function):
         pre = torch.baddbmm(bs[0].unsqueeze(1), x, Ws[0].transpose(1, 2))  # (B, N, w)
         if last == 0:
             ctx.save_for_backward(x, *flat)
-            ctx.layers = []
+            ctx.n_layers = 0
             jac = Ws[0].unsqueeze(1).expand(B, N, *Ws[0].shape[1:])
             return pre, jac.contiguous()
         w = pre.shape[2]
@@ -265,7 +265,7 @@ class _ReluMLPJacobian(torch.autograd.Function):
         saved = ctx.saved_tensors
         x = saved[0]
         B, N, d = x.shape
-        n_params = len(saved) - 1 - getattr(ctx, "n_layers", 0)
+        n_params = len(saved) - 1 - ctx.n_layers
         flat = saved[1:1 + n_params]
         layers = saved[1 + n_params:]
         Ws = flat[0::2]
