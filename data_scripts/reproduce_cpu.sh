@@ -5,8 +5,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1   # one torch thread: two OpenMP threads crawl when anything else holds a core
 
-# 1. data: 500 train + 20 test anny bodies, decimated watertight topology (1,229 vertices), seed 0
-ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 --topology notoes_collapse10pc
+# 1. data: 500 train + 20 test anny bodies of the classic family (the shipped model's; the command's default is
+#    the wide family since 2026-12-17), decimated watertight topology (1,229 vertices), seed 0
+ifmatch data humans --out data/humans_cpu --n-train 500 --n-test 20 --seed 0 --topology notoes_collapse10pc \
+  --family classic
 
 # 2. the model (paper losses and weights, cpu preset sizes) and the surface-only template baseline
 ifmatch train --preset cpu --data data/humans_cpu --out runs/cpu_seed0 --resume --set train.num_threads=1
@@ -90,7 +92,8 @@ ifmatch experiments training-size --data data/humans_cpu --bench data/bench4 --o
     --preset cpu --sizes 100,500 --seed 0 --set train.max_minutes=none
 #    1,000 and 2,000 bodies: a larger folder of the same seed (same 20 test bodies, named tr_reg_2000..),
 #    scored on the same data/bench4 (--clean: its ground truth); then one table for all four sizes
-ifmatch data humans --out data/humans_2000 --n-train 2000 --n-test 20 --seed 0 --topology notoes_collapse10pc
+ifmatch data humans --out data/humans_2000 --n-train 2000 --n-test 20 --seed 0 --topology notoes_collapse10pc \
+  --family classic
 ifmatch experiments training-size --data data/humans_2000 --clean data/humans_cpu --bench data/bench4 \
     --out results/training_size_cpu_large --preset cpu --sizes 1000,2000 --seed 0 --set train.max_minutes=none
 python data_scripts/merge_training_size.py results/training_size_cpu/training_size.json \

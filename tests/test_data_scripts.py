@@ -71,6 +71,24 @@ def _shell_commands(script: Path, program: str) -> list[list[str]]:
     return [shlex.split(ln, comments=True) for ln in lines if ln.startswith(program + " ")]
 
 
+def test_the_shipped_models_data_is_written_as_the_classic_family():
+    """``ifmatch data humans`` defaults to the wide family; the shipped model, its tables and the training-size
+    study were made on classic bodies: every command that writes their folders must say so."""
+    import re
+
+    root = SCRIPTS.parent
+    texts = {p.name: p.read_text() for p in [*SCRIPTS.glob("*.sh"), root / "README.md"]}
+    found = 0
+    for name, text in texts.items():
+        text = re.sub(r"\\\n\s*", " ", text)  # shell continuation lines
+        text = re.sub(r"\n  (?=\S)", " ", text)  # a README bullet's inline command wrapped onto its next line
+        for cmd in re.findall(r"ifmatch data humans [^\n`]*", text):
+            if re.search(r"--out data/humans_(cpu|2000)\b", cmd):
+                found += 1
+                assert "--family classic" in cmd, f"{name}: `{cmd.strip()}` writes the wide family"
+    assert found >= 4  # reproduce_cpu.sh x2, open_world_benchmark.sh, README x2
+
+
 def test_every_ifmatch_command_of_reproduce_cpu_parses():
     """A typo in an option of the reproduction script fails here, not hours into a run."""
     from ifmatch.cli import build_parser
