@@ -351,3 +351,16 @@ for R in val_default_shipped_partial_survivors:val val_default_shipped_partial_t
   python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
     > $OUT/$RUN/orientation.md
 done
+# the one-sided scans of the second validation split (its 24 bodies, partial variant only), both frame settings
+VALTWOP=data/open_world_s1_partial
+[ -f $VALTWOP/open_world.json ] || ifmatch data open-world --out $VALTWOP --n-bodies 2 --n-val 24 --seed 1 \
+  --variants partial
+for S in survivors turned; do
+  sharded ifmatch evaluate --benchmark $VALTWOP/val/bench --clean $VALTWOP/val/clean --pairs 48 --eval-points 1000 \
+    --variants partial --methods ifmatch --set infer.orient_facing_candidates=$S \
+    --out $OUT/val2_default_shipped_partial_$S --no-progress
+  python data_scripts/orientation_decisions.py $OUT/val2_default_shipped_partial_$S \
+    --transforms $VALTWOP/val/bench/transforms.json > $OUT/val2_default_shipped_partial_$S/orientation.md
+done
+cmp_zo val2_default_shipped_partial_turned val2_default_shipped_partial_survivors "turned frame only,survivors" \
+  val2_default_shipped_partial_survivors_vs_turned.md
