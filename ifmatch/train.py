@@ -343,11 +343,15 @@ def make_optimizer(model: nn.Module, cfg) -> torch.optim.Optimizer:
     up to float rounding); a checkpoint resumes with the options it was saved with."""
     T = cfg.train
     params = [p for n, p in model.named_parameters() if not n.startswith("latents")]
-    groups = [{"params": params, "lr": T.lr}, {"params": model.latents.parameters(), "lr": T.lr_latent or T.lr}]
+    latents = list(model.latents.parameters())
+
+    def groups():  # fresh dicts per try: torch.optim fills its options (fused=True among them) into the ones given
+        return [{"params": params, "lr": T.lr}, {"params": latents, "lr": T.lr_latent or T.lr}]
+
     try:
-        return torch.optim.Adam(groups, fused=True)
+        return torch.optim.Adam(groups(), fused=True)
     except (RuntimeError, TypeError):  # a device or dtype fused Adam does not support
-        return torch.optim.Adam(groups)
+        return torch.optim.Adam(groups())
 
 
 def rank_share(n_local: int, batch_size: int, world: int) -> float:

@@ -221,6 +221,26 @@ def test_the_fused_adam_takes_the_steps_plain_adam_takes():
     torch.testing.assert_close(ends[0], ends[1], rtol=1e-4, atol=1e-6)
 
 
+def test_make_optimizer_falls_back_to_plain_adam_where_fused_is_refused(monkeypatch):
+    # a device or dtype without fused Adam: the second try gets fresh groups (not the first try's, which torch
+    # filled with fused=True), with every parameter in them
+    real = torch.optim.Adam
+
+    def no_fused(groups, **kw):
+        if kw.get("fused"):
+            real(groups, **kw)
+            raise RuntimeError("fused Adam is not supported here")
+        return real(groups, **kw)
+
+    monkeypatch.setattr(torch.optim, "Adam", no_fused)
+    cfg = regression_config("upstream")
+    model = IFMatchModel(cfg.model, 4)
+    opt = T.make_optimizer(model, cfg)
+    assert not any(g.get("fused") for g in opt.param_groups)
+    assert sum(len(g["params"]) for g in opt.param_groups) == len(list(model.parameters()))
+    assert [g["lr"] for g in opt.param_groups] == [cfg.train.lr, cfg.train.lr_latent]
+
+
 def test_step_indices_cover_each_epoch_and_split_across_processes():
     n, bs = 10, 4
     spe = T.steps_per_epoch(n, bs)
