@@ -14,6 +14,8 @@ CH="--set infer.orient_facing_rule=chamfer"
 TU="--set infer.orient_facing_candidates=turned"
 # an evaluate command in two processes: each fits half of the shapes (--fit-shard), then one run scores the pairs
 sharded() { "$@" --fit-shard 1/2 & local a=$!; "$@" --fit-shard 2/2 & local b=$!; wait $a; wait $b; "$@"; }
+# a run's orientation table (data_scripts/orientation_decisions.py): decisions RUN TRANSFORMS_JSON
+decisions() { python data_scripts/orientation_decisions.py $OUT/$1 --transforms $2 > $OUT/$1/orientation.md; }
 # 24 test + 12 validation bodies, held out by construction, each file under its own facing/up axis/unit/offset
 [ -f $OW/open_world.json ] || ifmatch data open-world --out $OW --n-bodies 24 --n-val 12 --seed 0
 # the same files with their transforms undone: poses and shapes alone, apart from the orientation decision
@@ -120,7 +122,7 @@ ifmatch evaluate --benchmark data/bench20 --clean data/humans_cpu --variants noi
 for R in test_search_wide test_default_shipped test_default_wide_noisy_cloud test_default_shipped_noisy_cloud \
     test_default_shipped_partial test_default_shipped_outliers_noise test_default_shipped_clutter \
     test_default_shipped_rule_unexplained test_default_shipped_unexpl_partial test_default_shipped_unexpl_noisy_cloud; do
-  python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/test/bench/transforms.json > $OUT/$R/orientation.md
+  decisions $R $OW/test/bench/transforms.json
 done
 # the default pipeline with 500 stage-2 steps (chosen on the validation bodies with the orientation given:
 # data_scripts/speed_knobs.sh), on both splits
@@ -134,14 +136,13 @@ python data_scripts/compare_runs.py $OUT/val_default_shipped/results.csv $OUT/va
   --labels "default (Chamfer rule),auto rule + stage2_steps=500" --out $OUT/val_default_shipped_s2x500_vs_chamfer_rule.md
 python data_scripts/orientation_decisions.py $OUT/test_default_shipped_s2x500 --transforms $OW/test/bench/transforms.json \
   --given $OUT/test_canonical_shipped > $OUT/test_default_shipped_s2x500/orientation_cost.md
-python data_scripts/orientation_decisions.py $OUT/val_default_shipped_s2x500 --transforms $OW/val/bench/transforms.json \
-  > $OUT/val_default_shipped_s2x500/orientation.md
+decisions val_default_shipped_s2x500 $OW/val/bench/transforms.json
 # what the decisions cost: the default pipeline's pairs by their worse decision, against the orientation given
 python data_scripts/orientation_decisions.py $OUT/test_default_shipped_rule_unexplained \
   --transforms $OW/test/bench/transforms.json --given $OUT/test_canonical_shipped \
   > $OUT/test_default_shipped_rule_unexplained/orientation_cost.md
 for R in val_search_wide val_default_wide_noisy_cloud val_default_shipped val_default_shipped_noisy_cloud; do
-  python data_scripts/orientation_decisions.py $OUT/$R --transforms $OW/val/bench/transforms.json > $OUT/$R/orientation.md
+  decisions $R $OW/val/bench/transforms.json
 done
 # the field refinement (infer.refine_steps; not in the paper): its weight chosen on the first 6 validation pairs
 # (orientation given), then all 24 validation pairs, the 48 test pairs, and the default pipeline on the test files
@@ -311,12 +312,9 @@ for R in val_default_shipped_s2x500_refine100_zoomout_survivors:val:val_canonica
   python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
     --given $OUT/$GIVEN > $OUT/$RUN/orientation_cost.md
 done
-for R in val_default_shipped_noisy_cloud_survivors:val val_default_shipped_noisy_cloud_turned:val \
-    test_default_shipped_noisy_cloud_survivors:test; do
-  IFS=: read -r RUN SPLIT <<< "$R"
-  python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
-    > $OUT/$RUN/orientation.md
-done
+decisions val_default_shipped_noisy_cloud_survivors $OW/val/bench/transforms.json
+decisions val_default_shipped_noisy_cloud_turned $OW/val/bench/transforms.json
+decisions test_default_shipped_noisy_cloud_survivors $OW/test/bench/transforms.json
 # a second validation split (24 more held-out bodies, its own seed), made for the clouds' question: the test clouds
 # were worse with the survivors while the 12 validation clouds were not
 VALTWO=data/open_world_s1
@@ -327,8 +325,7 @@ for V in noisy_cloud remeshed; do
     sharded ifmatch evaluate --benchmark $VALTWO/val/bench --clean $VALTWO/val/clean --pairs 48 --eval-points 1000 \
       --variants $V --methods ifmatch --set infer.orient_facing_candidates=$S --out $OUT/val2_default_shipped_${V}_$S \
       --no-progress
-    python data_scripts/orientation_decisions.py $OUT/val2_default_shipped_${V}_$S \
-      --transforms $VALTWO/val/bench/transforms.json > $OUT/val2_default_shipped_${V}_$S/orientation.md
+    decisions val2_default_shipped_${V}_$S $VALTWO/val/bench/transforms.json
   done
   cmp_zo val2_default_shipped_${V}_turned val2_default_shipped_${V}_survivors "turned frame only,survivors" \
     val2_default_shipped_${V}_survivors_vs_turned.md
@@ -345,12 +342,9 @@ cmp_zo val_default_shipped_partial_turned val_default_shipped_partial_survivors 
   val_default_shipped_partial_survivors_vs_turned.md
 cmp_zo test_default_shipped_unexpl_partial test_default_shipped_partial_survivors "turned frame only,survivors" \
   test_default_shipped_partial_survivors_vs_turned.md
-for R in val_default_shipped_partial_survivors:val val_default_shipped_partial_turned:val \
-    test_default_shipped_partial_survivors:test; do
-  IFS=: read -r RUN SPLIT <<< "$R"
-  python data_scripts/orientation_decisions.py $OUT/$RUN --transforms $OW/$SPLIT/bench/transforms.json \
-    > $OUT/$RUN/orientation.md
-done
+decisions val_default_shipped_partial_survivors $OW/val/bench/transforms.json
+decisions val_default_shipped_partial_turned $OW/val/bench/transforms.json
+decisions test_default_shipped_partial_survivors $OW/test/bench/transforms.json
 # the one-sided scans of the second validation split (its 24 bodies, partial variant only), both frame settings
 VALTWOP=data/open_world_s1_partial
 [ -f $VALTWOP/open_world.json ] || ifmatch data open-world --out $VALTWOP --n-bodies 2 --n-val 24 --seed 1 \
@@ -359,8 +353,7 @@ for S in survivors turned; do
   sharded ifmatch evaluate --benchmark $VALTWOP/val/bench --clean $VALTWOP/val/clean --pairs 48 --eval-points 1000 \
     --variants partial --methods ifmatch --set infer.orient_facing_candidates=$S \
     --out $OUT/val2_default_shipped_partial_$S --no-progress
-  python data_scripts/orientation_decisions.py $OUT/val2_default_shipped_partial_$S \
-    --transforms $VALTWOP/val/bench/transforms.json > $OUT/val2_default_shipped_partial_$S/orientation.md
+  decisions val2_default_shipped_partial_$S $VALTWOP/val/bench/transforms.json
 done
 cmp_zo val2_default_shipped_partial_turned val2_default_shipped_partial_survivors "turned frame only,survivors" \
   val2_default_shipped_partial_survivors_vs_turned.md
