@@ -141,7 +141,8 @@ def main(argv=None) -> int:
                  if f.suffix in (".ply", ".obj", ".off", ".xyz", ".pts")]
         if not files:
             p.error(f"no mesh or cloud file for {key} under {args.bench / args.variant}")
-        t = trace(fitter, load_shape(files[0]), np.asarray(transforms[key]["rotation"]), all_yaws=args.all_yaws)
+        shape, true_rotation = load_shape(files[0]), np.asarray(transforms[key]["rotation"])
+        t = trace(fitter, shape, true_rotation, all_yaws=args.all_yaws)
         records[name] = t
         print(f"## {key}: {t['n_hypotheses']} hypotheses, nearest {t['nearest_angle']:.0f} deg at coarse rank "
               f"{t['nearest_coarse_rank']}; decided {t['decided_angle']:.0f} deg")
@@ -152,8 +153,7 @@ def main(argv=None) -> int:
             print(f"- every yaw about the true up, short fits (best first; first within 30 deg at rank "
                   f"{t['all_yaws_rank_within_30']}):", _fmt(t["all_yaws"], "score"))
         if yaws is not None:
-            t["full_fits"] = full_fits(fitter, load_shape(files[0]), np.asarray(transforms[key]["rotation"]),
-                                       np.asarray(t["decided_rotation"]), yaws)
+            t["full_fits"] = full_fits(fitter, shape, true_rotation, np.asarray(t["decided_rotation"]), yaws)
             for r in t["full_fits"]:
                 after = (f"; refined: unexplained {r['refined_unexplained']:.3f}, Chamfer {r['refined_chamfer']:.5f}"
                          if "refined_unexplained" in r else "")
